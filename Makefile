@@ -1,0 +1,39 @@
+# Every target sets itself up: a virtual environment in .venv, created and installed on first use
+# (python3.12 resolves through .python-version under pyenv; override with PYTHON=...).
+PYTHON ?= python3.12
+VENV ?= .venv
+BIN := $(VENV)/bin
+DATASET ?= outputs/datasets/invisible_push
+REPO_ID ?= local/invisible_push
+EPISODES ?= 100
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo observability test lint benchmark
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	$(BIN)/pip install -e ".[test]"
+	touch $@
+
+setup: $(VENV)/.installed
+
+# Record $(EPISODES) scripted demonstrations into a LeRobotDataset at $(DATASET) (continuing
+# an earlier run there), print the demonstrator's success rate and where the dataset is.
+demo: setup
+	$(BIN)/beac-record --repo-id=$(REPO_ID) --root=$(DATASET) --num-episodes=$(EPISODES) \
+		$(if $(wildcard $(DATASET)/meta/info.json),--resume)
+
+# The partial-observability probe and the demonstrations figure (docs/partial_observability.md).
+observability: demo
+	$(BIN)/beac-observability --root=$(DATASET) --repo-id=$(REPO_ID) --out-dir=docs/figures
+
+test: setup
+	$(BIN)/pytest
+
+lint: setup
+	$(BIN)/pip install -q ruff
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+
+benchmark: setup
+	$(BIN)/python benchmarks/record_speed.py

@@ -1,0 +1,63 @@
+"""The LeRobotDataset layout of BEAC demonstrations.
+
+Each frame t holds the observation o_t, the action a_t taken after it, and the mode label c_t
+(0: the exploration policy chose a_t, 1: the demonstrator's task-oriented action).
+
+The mode label is stored as ``observation.mode``, float32, shape (1,). It is *not* an
+observation, and BEAC never feeds it to the network as one; the name is chosen for how
+LeRobot treats keys:
+
+* lerobot-train's processor pipeline (`batch_to_transition`) keeps ``observation.*`` keys and
+  silently drops unknown ones such as a plain ``mode`` column, so only an ``observation.*``
+  label reaches ``policy.forward``;
+* `resolve_delta_timestamps` gives history windows only to ``observation.*`` and ``action``,
+  so the label is windowed together with o_t and a_t;
+* float32 rather than int64: LeRobot's streaming loader fails on windowed int64 (1,) features,
+  and the value is used directly as the target of the binary cross-entropy L_mode.
+
+BC baselines, which ignore the label, train on the same datasets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from gym_invisible_push import ACTION_DIM, ACTION_NAMES, OBS_DIM, STATE_NAMES
+
+MODE_KEY = "observation.mode"
+TASK_DESCRIPTION = "Push the invisible object to the goal."
+FPS = 25  # the env's control rate: 20 physics substeps of 2 ms
+ROBOT_TYPE = "fetch_mocap"
+# These datasets hold no video. Naming the decoder keeps LeRobot from probing torchcodec, which
+# logs a long FFmpeg traceback on machines without FFmpeg's shared libraries.
+VIDEO_BACKEND = "pyav"
+
+# A sidecar file in the dataset's meta/ folder: how the demonstrations were made (env settings,
+# exploration parameters, the seed of each episode), for reproducibility, `--resume`, and the
+# replay of episodes with the oracle state (see `lerobot_beac.replay`).
+RECORDING_INFO_PATH = "meta/beac_recording.json"
+
+
+def load_episodes(root, repo_id: str = "local/invisible_push") -> list[dict[str, np.ndarray]]:
+    """Read a BEAC dataset into per-episode numpy arrays: ``state`` (T, D), ``action`` (T, A), ``mode`` (T,)."""
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
+    if MODE_KEY not in dataset.features:
+        raise ValueError(
+            f"The dataset at {root} has no mode label '{MODE_KEY}' (features: {sorted(dataset.features)}). "
+            "Record it with beac-record, or add the label as a float32 (1,) feature."
+        )
+    columns = dataset.hf_dataset.with_format("numpy")[:]  # one columnar read of the whole table
+    state, action = np.stack(columns[OBS_STATE]), np.stack(columns[ACTION])
+    mode = np.asarray(columns[MODE_KEY], dtype=np.float32).reshape(-1)
+    bounds = [(int(ep["dataset_from_index"]), int(ep["dataset_to_index"])) for ep in dataset.meta.episodes]
+    return [{"state": state[a:b], "action": action[a:b], "mode": mode[a:b]} for a, b in bounds]
+
+
+def invisible_push_features() -> dict[str, dict]:
+    return {
+        OBS_STATE: {"dtype": "float32", "shape": (OBS_DIM,), "names": list(STATE_NAMES)},
+        ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
+        MODE_KEY: {"dtype": "float32", "shape": (1,), "names": ["mode"]},
+    }

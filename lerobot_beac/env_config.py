@@ -1,0 +1,53 @@
+"""LeRobot env config for the invisible-push task: ``--env.type=invisible_push``.
+
+LeRobot builds the env with ``gym.make("gym_invisible_push/InvisiblePush-v0", **gym_kwargs)``,
+importing the ``gym_invisible_push`` package when the id is not yet registered, and maps the
+env's ``agent_pos`` observation to ``observation.state``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+# Kept in step with gym_invisible_push (checked by tests) without importing MuJoCo here.
+OBS_DIM, ACTION_DIM, FPS, EPISODE_LENGTH = 12, 3, 25, 200
+
+
+@EnvConfig.register_subclass("invisible_push")
+@dataclass
+class InvisiblePushEnvConfig(EnvConfig):
+    """The BEAC paper's simulated task: push a cylinder the policy cannot see to a fixed goal.
+
+    Attributes:
+        episode_length: step limit (truncation) of an evaluation episode.
+        render_mode: "rgb_array" so that lerobot-eval can record videos.
+        max_step: bound on each action component (metres per step).
+        ft_noise_std: Gaussian noise on each wrist force (N) / torque (N m) reading.
+    """
+
+    task: str | None = "InvisiblePush-v0"
+    fps: int = FPS
+    episode_length: int = EPISODE_LENGTH
+    render_mode: str = "rgb_array"
+    max_step: float = 0.03
+    ft_noise_std: float = 0.0
+    features: dict[str, PolicyFeature] = field(
+        default_factory=lambda: {
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(OBS_DIM,)),
+        }
+    )
+    features_map: dict[str, str] = field(default_factory=lambda: {ACTION: ACTION, "agent_pos": OBS_STATE})
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "render_mode": self.render_mode,
+            "max_episode_steps": self.episode_length,
+            "max_step": self.max_step,
+            "ft_noise_std": self.ft_noise_std,
+        }

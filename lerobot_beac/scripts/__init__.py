@@ -1,0 +1,1 @@
+"""Command-line entry points; each is argument parsing over a library function."""

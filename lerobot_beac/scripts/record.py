@@ -1,0 +1,90 @@
+"""beac-record: record scripted demonstrations of the invisible-push task into a LeRobotDataset.
+
+Examples:
+    beac-record --repo-id=$HF_USER/invisible_push --root=outputs/datasets/invisible_push --num-episodes=100
+    beac-record ... --resume                # continue an interrupted recording
+    beac-record ... --push-to-hub           # upload with LeRobotDataset.push_to_hub when done
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from lerobot.utils.utils import init_logging
+
+from lerobot_beac.recording import (
+    RecordingConfig,
+    RecordingError,
+    RecordingInterrupted,
+    record_demonstrations,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="beac-record",
+        description="Record scripted (oracle) demonstrations of gym_invisible_push/InvisiblePush-v0, with the "
+        "mode label, into a LeRobotDataset.",
+    )
+    parser.add_argument("--repo-id", required=True, help="dataset id, e.g. <hf_user>/invisible_push")
+    parser.add_argument(
+        "--root", required=True, type=Path, help="local dataset folder (must not exist, unless --resume)"
+    )
+    parser.add_argument(
+        "--num-episodes", type=int, default=100, help="demonstrations the dataset should hold (default: 100)"
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="env seed of the first attempt; attempt k uses seed+k (default: 0)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="add episodes to the dataset at --root until it holds --num-episodes",
+    )
+    parser.add_argument(
+        "--push-to-hub", action="store_true", help="upload the dataset to the Hugging Face Hub when done"
+    )
+    parser.add_argument(
+        "--private", action="store_true", help="with --push-to-hub: create a private repository"
+    )
+    parser.add_argument(
+        "--ft-noise-std", type=float, default=0.0, help="force/torque sensor noise std (N, N m; default: 0)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    init_logging()
+    try:
+        cfg = RecordingConfig(
+            repo_id=args.repo_id,
+            root=args.root,
+            num_episodes=args.num_episodes,
+            seed=args.seed,
+            resume=args.resume,
+            push_to_hub=args.push_to_hub,
+            private=args.private,
+            ft_noise_std=args.ft_noise_std,
+        )
+        summary = record_demonstrations(cfg, progress=not args.no_progress)
+    except RecordingError as err:
+        logging.error("%s", err)
+        return 2
+    except RecordingInterrupted as stop:
+        logging.warning("%s", stop.summary)
+        logging.warning("Run the same command with --resume to continue.")
+        return 130
+    logging.info("%s", summary)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+import hashlib
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from gym_invisible_push import ENV_ID
+from lerobot_beac import recording
+from lerobot_beac.dataset import MODE_KEY, VIDEO_BACKEND, load_episodes
+from lerobot_beac.demonstrator import ScriptedDemonstrator, run_episode
+from lerobot_beac.recording import (
+    RecordingConfig,
+    RecordingError,
+    RecordingInfo,
+    RecordingInterrupted,
+    record_demonstrations,
+)
+
+REPO_ID = "local/invisible_push_test"  # as in conftest's recorded_dataset
+
+
+def _tree_digest(root):
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*")):
+        if path.is_file():
+            digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def test_dataset_round_trip(recorded_dataset):
+    root, summary = recorded_dataset
+    assert summary.episodes == summary.new_episodes == 6 and summary.successes == summary.attempts == 6
+    dataset = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND)
+    assert dataset.num_episodes == 6 and dataset.fps == 25
+    for key, shape in [(OBS_STATE, (12,)), (ACTION, (3,)), (MODE_KEY, (1,))]:
+        assert dataset.features[key]["dtype"] == "float32" and tuple(dataset.features[key]["shape"]) == shape
+    item = dataset[0]
+    assert item[OBS_STATE].shape == (12,) and item["task"] == recording.TASK_DESCRIPTION
+
+    info = RecordingInfo.load(root)
+    assert [e["seed"] for e in info.episodes] == list(range(6))
+    lengths = [int(ep["length"]) for ep in dataset.meta.episodes]
+    assert lengths == [e["frames"] for e in info.episodes]
+
+    # Every frame is what the demonstrator did for that seed: same observations, actions, labels.
+    env = gym.make(ENV_ID)
+    demonstrator = ScriptedDemonstrator(env)
+    for episode, meta in zip(load_episodes(root, REPO_ID), info.episodes, strict=True):
+        frames = []
+
+        def keep(obs, action, mode, frames=frames):
+            frames.append((obs["agent_pos"], action, mode))
+
+        run_episode(env, demonstrator, seed=meta["seed"], on_step=keep)
+        np.testing.assert_array_equal(episode["state"], np.array([f[0] for f in frames]))
+        np.testing.assert_array_equal(episode["action"], np.array([f[1] for f in frames]))
+        np.testing.assert_array_equal(episode["mode"], np.array([f[2] for f in frames], dtype=np.float32))
+        assert set(np.unique(episode["mode"])) == {0.0, 1.0}
+        assert episode["mode"][meta["switch_step"]] == 1.0 and episode["mode"][meta["switch_step"] - 1] == 0.0
+    env.close()
+
+
+def test_mode_label_is_windowed_like_observations(recorded_dataset):
+    """`observation.mode` gets a history window from delta_timestamps, aligned with the state."""
+    root, _ = recorded_dataset
+    deltas = [-3 / 25, -2 / 25, -1 / 25, 0.0]
+    dataset = LeRobotDataset(
+        REPO_ID,
+        root=root,
+        video_backend=VIDEO_BACKEND,
+        delta_timestamps={OBS_STATE: deltas, MODE_KEY: deltas, ACTION: deltas},
+    )
+    episodes = load_episodes(root, REPO_ID)
+    start = int(dataset.meta.episodes[1]["dataset_from_index"])
+    for t in [0, 2, 10]:
+        item = dataset[start + t]
+        assert item[MODE_KEY].shape == (4,)  # LeRobot squeezes (1,) features: (T, 1) arrives as (T,)
+        idx = np.clip(np.arange(t - 3, t + 1), 0, None)  # padded with the first frame
+        np.testing.assert_array_equal(item[MODE_KEY].numpy(), episodes[1]["mode"][idx])
+        np.testing.assert_array_equal(item[OBS_STATE].numpy(), episodes[1]["state"][idx])
+
+
+def test_existing_dataset_is_never_overwritten(recorded_dataset):
+    root, _ = recorded_dataset
+    before = _tree_digest(root)
+    with pytest.raises(RecordingError, match="already exists.*--resume"):
+        record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=8), progress=False)
+    assert _tree_digest(root) == before
+
+
+def test_resume_refuses_other_settings(recorded_dataset):
+    root, _ = recorded_dataset
+    before = _tree_digest(root)
+    with pytest.raises(RecordingError, match="seed: dataset has 0, this run has 5"):
+        record_demonstrations(
+            RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=8, seed=5, resume=True), progress=False
+        )
+    assert _tree_digest(root) == before
+
+
+def test_resume_without_a_dataset(tmp_path):
+    with pytest.raises(RecordingError, match="Nothing to resume"):
+        record_demonstrations(
+            RecordingConfig(repo_id=REPO_ID, root=tmp_path / "x", num_episodes=2, resume=True)
+        )
+
+
+def test_resume_of_a_dataset_not_made_by_beac_record(tmp_path):
+    root = tmp_path / "foreign"
+    ds = LeRobotDataset.create(
+        REPO_ID, fps=25, features={"x": {"dtype": "float32", "shape": (1,), "names": None}}, root=root
+    )
+    ds.finalize()
+    with pytest.raises(RecordingError, match="not recorded by beac-record"):
+        record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=2, resume=True))
+
+
+def test_bad_config():
+    with pytest.raises(RecordingError, match="num_episodes"):
+        RecordingConfig(repo_id=REPO_ID, root="x", num_episodes=0)
+
+
+def test_interrupted_recording_keeps_episodes_and_resumes(tmp_path, monkeypatch):
+    root = tmp_path / "demos"
+    calls = {"n": 0}
+
+    def interrupt_on_third(env, demonstrator, seed=None, on_step=None):
+        calls["n"] += 1
+        if calls["n"] < 3:
+            return run_episode(env, demonstrator, seed=seed, on_step=on_step)
+        frames = []
+
+        def on_step_then_interrupt(obs, action, mode):
+            on_step(obs, action, mode)  # buffered in the dataset's episode buffer
+            frames.append(mode)
+            if len(frames) == 5:
+                raise KeyboardInterrupt  # mid-episode, as Ctrl-C would
+
+        return run_episode(env, demonstrator, seed=seed, on_step=on_step_then_interrupt)
+
+    monkeypatch.setattr(recording, "run_episode", interrupt_on_third)
+    with pytest.raises(RecordingInterrupted) as stop:
+        record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=4), progress=False)
+    assert stop.value.summary.interrupted and stop.value.summary.episodes == 2
+    assert "Interrupted after 2 episodes" in str(stop.value.summary)
+    assert LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).num_episodes == 2
+
+    monkeypatch.setattr(recording, "run_episode", run_episode)
+    summary = record_demonstrations(
+        RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=4, resume=True), progress=False
+    )
+    assert summary.new_episodes == 2 and summary.episodes == 4
+    # The resumed dataset equals one recorded in a single run.
+    reference = tmp_path / "reference"
+    record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=reference, num_episodes=4), progress=False)
+    for a, b in zip(load_episodes(root, REPO_ID), load_episodes(reference, REPO_ID), strict=True):
+        for key in ("state", "action", "mode"):
+            np.testing.assert_array_equal(a[key], b[key])
+    assert [e["seed"] for e in RecordingInfo.load(root).episodes] == [0, 1, 2, 3]
+
+    # Resuming a complete dataset records nothing.
+    summary = record_demonstrations(
+        RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=4, resume=True), progress=False
+    )
+    assert summary.new_episodes == 0 and summary.episodes == 4
+
+
+def test_failed_demonstrations_are_dropped(tmp_path, monkeypatch):
+    def fail_seed_one(env, demonstrator, seed=None, on_step=None):
+        result = run_episode(env, demonstrator, seed=seed, on_step=on_step)
+        return {**result, "success": result["success"] and seed != 1}
+
+    monkeypatch.setattr(recording, "run_episode", fail_seed_one)
+    root = tmp_path / "demos"
+    summary = record_demonstrations(
+        RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=2), progress=False
+    )
+    assert (summary.attempts, summary.successes, summary.episodes) == (3, 2, 2)
+    info = RecordingInfo.load(root)
+    assert [e["seed"] for e in info.episodes] == [0, 2] and info.failed_seeds == [1]
+    assert "66.7% (2/3 attempts)" in str(summary)
+
+
+def test_push_to_hub_uses_lerobot(tmp_path, monkeypatch):
+    pushed = []
+    monkeypatch.setattr(LeRobotDataset, "push_to_hub", lambda self, **kw: pushed.append((self.repo_id, kw)))
+    record_demonstrations(
+        RecordingConfig(repo_id=REPO_ID, root=tmp_path / "d", num_episodes=1, push_to_hub=True, private=True),
+        progress=False,
+    )
+    assert len(pushed) == 1 and pushed[0][0] == REPO_ID and pushed[0][1]["private"] is True
+
+
+def _cli(*args, **kwargs):
+    return subprocess.run(
+        [sys.executable, "-m", "lerobot_beac.scripts.record", *args], capture_output=True, text=True, **kwargs
+    )
+
+
+def test_cli_records_and_refuses_to_overwrite(tmp_path):
+    root = tmp_path / "cli"
+    done = _cli("--repo-id", REPO_ID, "--root", str(root), "--num-episodes", "2", "--no-progress")
+    assert done.returncode == 0, done.stderr
+    assert re.search(
+        r"Recorded 2 episodes \(\d+ frames\) in [\d.]+ s; demonstrator success 100.0%", done.stderr
+    )
+    again = _cli("--repo-id", REPO_ID, "--root", str(root), "--num-episodes", "2")
+    assert again.returncode == 2
+    assert "already exists" in again.stderr and "Traceback" not in again.stderr
+
+
+def test_cli_sigterm_keeps_saved_episodes(tmp_path):
+    root = tmp_path / "sig"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "lerobot_beac.scripts.record",
+            "--repo-id",
+            REPO_ID,
+            "--root",
+            str(root),
+            "--num-episodes",
+            "1000",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    seen = {"episodes": 0}
+
+    def watch():
+        buffer = ""
+        while (char := proc.stderr.read(1)) != "":
+            buffer = (buffer + char)[-200:]
+            match = re.findall(r"(\d+)/1000", buffer)
+            if match:
+                seen["episodes"] = int(match[-1])
+
+    reader = threading.Thread(target=watch, daemon=True)
+    reader.start()
+    deadline = time.time() + 120
+    while seen["episodes"] < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    assert seen["episodes"] >= 3, "recording did not start"
+    os.kill(proc.pid, signal.SIGTERM)
+    assert proc.wait(timeout=60) == 130
+    reader.join(timeout=5)
+    kept = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).num_episodes
+    assert kept >= 3 and len(RecordingInfo.load(root).episodes) == kept
