@@ -27,7 +27,6 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from gym_invisible_push import ACTION_DIM, ACTION_NAMES, OBS_DIM, STATE_NAMES
 
 MODE_KEY = "observation.mode"
-TASK_DESCRIPTION = "Push the invisible object to the goal."
 FPS = 25  # the env's control rate: 20 physics substeps of 2 ms
 ROBOT_TYPE = "fetch_mocap"
 # These datasets hold no video. Naming the decoder keeps LeRobot from probing torchcodec, which
@@ -40,19 +39,42 @@ VIDEO_BACKEND = "pyav"
 RECORDING_INFO_PATH = "meta/beac_recording.json"
 
 
-def load_episodes(root, repo_id: str = "local/invisible_push") -> list[dict[str, np.ndarray]]:
-    """Read a BEAC dataset into per-episode numpy arrays: ``state`` (T, D), ``action`` (T, A), ``mode`` (T,)."""
+def load_episodes(
+    root,
+    repo_id: str = "local/invisible_push",
+    state_key: str = OBS_STATE,
+    mode_key: str | None = MODE_KEY,
+) -> list[dict[str, np.ndarray]]:
+    """Read a LeRobotDataset into per-episode numpy arrays: ``state`` (T, D), ``action`` (T, A),
+    ``mode`` (T,) (absent when ``mode_key`` is None), and ``index`` (T,), the global frame index.
+
+    Raises:
+        ValueError: the dataset lacks one of the features, with the features it has.
+    """
     dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
-    if MODE_KEY not in dataset.features:
-        raise ValueError(
-            f"The dataset at {root} has no mode label '{MODE_KEY}' (features: {sorted(dataset.features)}). "
-            "Record it with beac-record, or add the label as a float32 (1,) feature."
-        )
+    for key, what in [(state_key, "observation"), (ACTION, "action"), (mode_key, "mode label")]:
+        if key is not None and key not in dataset.features:
+            raise ValueError(
+                f"The dataset at {root} has no {what} feature '{key}' (it has {sorted(dataset.features)}). "
+                + (
+                    "Record it with beac-record, or add the label as a float32 (1,) feature (0: exploration "
+                    "policy, 1: task-oriented action)."
+                    if key == mode_key
+                    else ""
+                )
+            )
     columns = dataset.hf_dataset.with_format("numpy")[:]  # one columnar read of the whole table
-    state, action = np.stack(columns[OBS_STATE]), np.stack(columns[ACTION])
-    mode = np.asarray(columns[MODE_KEY], dtype=np.float32).reshape(-1)
-    bounds = [(int(ep["dataset_from_index"]), int(ep["dataset_to_index"])) for ep in dataset.meta.episodes]
-    return [{"state": state[a:b], "action": action[a:b], "mode": mode[a:b]} for a, b in bounds]
+    state, action = np.stack(columns[state_key]), np.stack(columns[ACTION])
+    index = np.asarray(columns["index"])
+    mode = np.asarray(columns[mode_key], dtype=np.float32).reshape(-1) if mode_key is not None else None
+    episodes = []
+    for ep in dataset.meta.episodes:
+        a, b = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
+        episode = {"state": state[a:b], "action": action[a:b], "index": index[a:b]}
+        if mode is not None:
+            episode["mode"] = mode[a:b]
+        episodes.append(episode)
+    return episodes
 
 
 def invisible_push_features() -> dict[str, dict]:

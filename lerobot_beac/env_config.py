@@ -1,8 +1,11 @@
 """LeRobot env config for the invisible-push task: ``--env.type=invisible_push``.
 
-LeRobot builds the env with ``gym.make("gym_invisible_push/InvisiblePush-v0", **gym_kwargs)``,
-importing the ``gym_invisible_push`` package when the id is not yet registered, and maps the
-env's ``agent_pos`` observation to ``observation.state``.
+LeRobot builds the env with ``gym.make("gym_invisible_push/InvisiblePush-v0", **gym_kwargs)``
+and maps the env's ``agent_pos`` observation to ``observation.state``.
+
+This module imports ``gym_invisible_push``, which registers the gym id: lerobot-eval's
+``AsyncVectorEnv`` workers (forkserver) unpickle this config, so importing its module is what
+registers the env in every worker process.
 """
 
 from __future__ import annotations
@@ -13,8 +16,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-# Kept in step with gym_invisible_push (checked by tests) without importing MuJoCo here.
-OBS_DIM, ACTION_DIM, FPS, EPISODE_LENGTH = 12, 3, 25, 200
+from gym_invisible_push import ACTION_DIM, MAX_EPISODE_STEPS, OBS_DIM, InvisiblePushEnv
 
 
 @EnvConfig.register_subclass("invisible_push")
@@ -25,14 +27,17 @@ class InvisiblePushEnvConfig(EnvConfig):
     Attributes:
         episode_length: step limit (truncation) of an evaluation episode.
         render_mode: "rgb_array" so that lerobot-eval can record videos.
+        render_width, render_height: size of those videos (lerobot-eval renders 10 episodes).
         max_step: bound on each action component (metres per step).
         ft_noise_std: Gaussian noise on each wrist force (N) / torque (N m) reading.
     """
 
     task: str | None = "InvisiblePush-v0"
-    fps: int = FPS
-    episode_length: int = EPISODE_LENGTH
+    fps: int = InvisiblePushEnv.metadata["render_fps"]
+    episode_length: int = MAX_EPISODE_STEPS
     render_mode: str = "rgb_array"
+    render_width: int = 256
+    render_height: int = 256
     max_step: float = 0.03
     ft_noise_std: float = 0.0
     features: dict[str, PolicyFeature] = field(
@@ -47,6 +52,8 @@ class InvisiblePushEnvConfig(EnvConfig):
     def gym_kwargs(self) -> dict:
         return {
             "render_mode": self.render_mode,
+            "width": self.render_width,
+            "height": self.render_height,
             "max_episode_steps": self.episode_length,
             "max_step": self.max_step,
             "ft_noise_std": self.ft_noise_std,

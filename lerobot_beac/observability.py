@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-RIDGE_PENALTIES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+RIDGE_PENALTIES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4)
 
 
 def history_features(state: np.ndarray, action: np.ndarray, history: int) -> np.ndarray:
@@ -123,7 +123,7 @@ def plot_demonstrations(
     from matplotlib.patches import Circle, Rectangle
 
     n = len(episodes)
-    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 2.9), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(2.8 * n, 3.6), sharey=True, squeeze=False)
     x0, y0 = layout.object_nominal_xy
     r = layout.object_range
     for ax, ep in zip(axes[0], episodes, strict=True):
@@ -144,8 +144,8 @@ def plot_demonstrations(
         ax.add_patch(Circle(obj[-1], layout.object_radius, color="k", alpha=0.8, zorder=4))
         ax.set_title(f"seed {ep['seed']}: {len(xy)} steps", fontsize=9)
         ax.set_aspect("equal")
-        ax.set_xlim(0.98, 1.62)
-        ax.set_ylim(0.55, 0.95)
+        ax.set_xlim(0.98, 1.42)
+        ax.set_ylim(0.6, 1.12)
         ax.set_xlabel("X [m]")
     axes[0][0].set_ylabel("Y [m]")
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -153,6 +153,6 @@ def plot_demonstrations(
     fig.suptitle(
         "Scripted demonstrations: end effector by mode, object (black: start dotted, end filled)", fontsize=9
     )
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     fig.savefig(path, dpi=130)
     plt.close(fig)

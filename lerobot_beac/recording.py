@@ -26,13 +26,12 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_STATE
 from tqdm import tqdm
 
-from gym_invisible_push import ENV_ID
+from gym_invisible_push import ENV_ID, TASK_DESCRIPTION
 from lerobot_beac.dataset import (
     FPS,
     MODE_KEY,
     RECORDING_INFO_PATH,
     ROBOT_TYPE,
-    TASK_DESCRIPTION,
     VIDEO_BACKEND,
     invisible_push_features,
 )

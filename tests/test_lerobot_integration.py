@@ -11,7 +11,7 @@ from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 import gym_invisible_push
-from lerobot_beac import env_config
+import lerobot_policy_beac  # noqa: F401  (the plugin entry module: registers the env and policy types)
 
 
 def test_distribution_name_is_the_plugin_module():
@@ -20,23 +20,18 @@ def test_distribution_name_is_the_plugin_module():
     assert "lerobot_policy_beac" in names
 
 
-def test_lerobot_plugin_discovery_registers_the_env_type():
+def test_lerobot_plugin_discovery_registers_the_env_and_policy_types():
     # A fresh interpreter, so that nothing imported by the tests does the registering.
     code = (
         "from lerobot.utils.import_utils import register_third_party_plugins\n"
         "from lerobot.envs.configs import EnvConfig\n"
+        "from lerobot.configs.policies import PreTrainedConfig\n"
         "assert 'invisible_push' not in EnvConfig.get_known_choices()\n"
         "register_third_party_plugins()\n"
         "assert 'invisible_push' in EnvConfig.get_known_choices()\n"
+        "assert 'beac' in PreTrainedConfig.get_known_choices()\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
-
-
-def test_env_config_constants_match_the_env():
-    assert env_config.OBS_DIM == gym_invisible_push.OBS_DIM
-    assert env_config.ACTION_DIM == gym_invisible_push.ACTION_DIM
-    assert env_config.EPISODE_LENGTH == gym_invisible_push.MAX_EPISODE_STEPS
-    assert gym_invisible_push.InvisiblePushEnv.metadata["render_fps"] == env_config.FPS
 
 
 def test_make_env_through_lerobot():
@@ -46,6 +41,7 @@ def test_make_env_through_lerobot():
         ACTION: cfg.features[ACTION],
         OBS_STATE: cfg.features["agent_pos"],
     }
+    assert cfg.episode_length == gym_invisible_push.MAX_EPISODE_STEPS and cfg.fps == 25
     envs = make_env(cfg, n_envs=2)
     vec = envs["invisible_push"][0]
     try:

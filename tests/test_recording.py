@@ -13,7 +13,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from gym_invisible_push import ENV_ID
+from gym_invisible_push import ENV_ID, TASK_DESCRIPTION
 from lerobot_beac import recording
 from lerobot_beac.dataset import MODE_KEY, VIDEO_BACKEND, load_episodes
 from lerobot_beac.demonstrator import ScriptedDemonstrator, run_episode
@@ -44,7 +44,7 @@ def test_dataset_round_trip(recorded_dataset):
     for key, shape in [(OBS_STATE, (12,)), (ACTION, (3,)), (MODE_KEY, (1,))]:
         assert dataset.features[key]["dtype"] == "float32" and tuple(dataset.features[key]["shape"]) == shape
     item = dataset[0]
-    assert item[OBS_STATE].shape == (12,) and item["task"] == recording.TASK_DESCRIPTION
+    assert item[OBS_STATE].shape == (12,) and item["task"] == TASK_DESCRIPTION
 
     info = RecordingInfo.load(root)
     assert [e["seed"] for e in info.episodes] == list(range(6))

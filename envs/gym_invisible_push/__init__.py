@@ -20,12 +20,13 @@ from gym_invisible_push.invisible_push import (  # noqa: E402  (after the notice
     ACTION_NAMES,
     OBS_DIM,
     STATE_NAMES,
+    TASK_DESCRIPTION,
     InvisiblePushEnv,
 )
 from gym_invisible_push.layout import DEFAULT_LAYOUT, TaskLayout  # noqa: E402
 
 ENV_ID = "gym_invisible_push/InvisiblePush-v0"
-# The scripted demonstrator's slowest episode over 1000 seeds takes 115 steps; the limit
+# The scripted demonstrator's slowest episode over 1000 seeds takes 120 steps; the limit
 # leaves a learned policy room to recover, and keeps failing rollouts short in evaluation.
 MAX_EPISODE_STEPS = 200
 
@@ -43,6 +44,7 @@ __all__ = [
     "MAX_EPISODE_STEPS",
     "OBS_DIM",
     "STATE_NAMES",
+    "TASK_DESCRIPTION",
     "InvisiblePushEnv",
     "TaskLayout",
 ]

@@ -56,8 +56,14 @@ _MAX_TRACKING_LAG = 0.01
 _PARKED_OBJECT_QPOS = [1.50, 1.05, 0.45, 1.0, 0.0, 0.0, 0.0]
 
 
+TASK_DESCRIPTION = "Push the invisible object to the goal."
+
+
 class InvisiblePushEnv(MujocoFetchEnv, EzPickle):
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 25}
+    # Read by lerobot-eval (`env.call("task_description")`) for language-conditioned policies.
+    task = "InvisiblePush-v0"
+    task_description = TASK_DESCRIPTION
 
     def __init__(
         self,

@@ -24,7 +24,7 @@ class TaskLayout:
     object_nominal_xy: tuple[float, float] = (1.20, 0.75)
     object_range: float = 0.10  # half-width of the uniform noise on X and on Y
     # The fixed goal (rendered as a red ball; never observed).
-    goal_xy: tuple[float, float] = (1.48, 0.75)
+    goal_xy: tuple[float, float] = (1.20, 1.00)
     success_threshold: float = 0.10  # object-goal distance in the XY plane
     # The pushing tool: a vertical cylinder welded under the gripper that carries the
     # wrist force/torque sensor, so that the sensor sees contacts and not the arm's load.

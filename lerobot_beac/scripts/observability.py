@@ -59,13 +59,14 @@ def main(argv: list[str] | None = None) -> int:
     figure = args.out_dir / "demonstrations_xy.png"
     plot_demonstrations([episodes[i] for i in args.plot_episodes], figure, DEFAULT_LAYOUT)
     print(results_table(results))
+    best = max(results[1:], key=lambda r: sum(r.r2_task))
     logging.info(
-        "Object XY from o_t: R^2 %.2f; from the history (H=%d): R^2 %.2f (all frames, %d held-out episodes); "
-        "wrote %s and %s",
-        sum(results[0].r2_all) / 2,
-        results[-1].history,
-        sum(results[-1].r2_all) / 2,
+        "Object XY on the task-oriented frames of %d held-out episodes: R^2 from o_t X %.2f / Y %.2f, "
+        "from the history (best H=%d) X %.2f / Y %.2f; wrote %s and %s",
         round(0.2 * len(episodes)),
+        *results[0].r2_task,
+        best.history,
+        *best.r2_task,
         args.out_dir / "observability.json",
         figure,
     )
