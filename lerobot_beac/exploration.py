@@ -76,6 +76,29 @@ class ExplorationPolicy:
         # Which part of the cycle each phase belongs to (for plots and tests).
         self.segment_names = self._segment_names(self.config)
 
+    @classmethod
+    def for_actions(
+        cls, action_dim: int, sweep: dict | None = None, table: list[list[float]] | None = None
+    ) -> np.ndarray:
+        """The action table for an action space of ``action_dim`` values, shape (cycle, action_dim).
+
+        An explicit ``table`` (a list of actions, for any robot) wins; otherwise the sweep, in
+        the first three action components (X, Y, Z displacements), zeros in the others.
+        """
+        if table is not None:
+            actions = np.asarray(table, dtype=np.float32)
+            if actions.ndim != 2 or actions.shape[1] != action_dim:
+                raise ValueError(
+                    f"The exploration table must have shape (n, {action_dim}), got {actions.shape}."
+                )
+            return actions
+        sweep_table = cls(SweepExplorationConfig.from_dict(sweep or {})).action_table
+        if action_dim < sweep_table.shape[1]:
+            raise ValueError(
+                f"The sweep moves in X, Y, Z: it needs at least 3 action values, got {action_dim}."
+            )
+        return np.pad(sweep_table, ((0, 0), (0, action_dim - sweep_table.shape[1])))
+
     @property
     def cycle_length(self) -> int:
         return len(self.action_table)

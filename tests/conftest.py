@@ -26,3 +26,43 @@ def recorded_dataset(tmp_path_factory):
         RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=6), progress=False
     )
     return root, summary
+
+
+@pytest.fixture
+def synthetic_dataset(tmp_path):
+    """``synthetic_dataset(**kwargs)`` writes a dataset with `make_synthetic_dataset` and returns its root."""
+    count = iter(range(1000))
+    return lambda **kwargs: make_synthetic_dataset(tmp_path / f"synthetic{next(count)}", **kwargs)
+
+
+def make_synthetic_dataset(
+    root, state_dim=14, action_dim=4, lengths=(30, 25, 40), labels=(0.0, 1.0), with_mode=True
+):
+    """A small LeRobotDataset in any layout (default: the paper's real robot, 14-D state, 4-D action).
+
+    Each episode switches from the first label value to the second halfway through.
+    """
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None},
+        "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
+    }
+    if with_mode:
+        features["observation.mode"] = {"dtype": "float32", "shape": (1,), "names": ["mode"]}
+    dataset = LeRobotDataset.create("local/synthetic", fps=10, features=features, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    for length in lengths:
+        for t in range(length):
+            frame = {
+                "observation.state": rng.normal(size=state_dim).astype(np.float32),
+                "action": rng.normal(size=action_dim).astype(np.float32),
+                "task": "synthetic",
+            }
+            if with_mode:
+                frame["observation.mode"] = np.array([labels[int(t >= length // 2)]], dtype=np.float32)
+            dataset.add_frame(frame)
+        dataset.save_episode()
+    dataset.finalize()
+    return root

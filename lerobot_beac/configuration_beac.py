@@ -1,0 +1,196 @@
+"""Configuration of the BEAC policy (``--policy.type=beac``) and of its comparison methods.
+
+One policy type covers the seven methods of the paper's comparison table through three
+switches; `configs/` has a training config for each:
+
+| method          | use_belief | use_mode_switching | beta (future) | gamma (past) |
+|-----------------|------------|--------------------|---------------|--------------|
+| Ours            | True       | True               | > 0           | > 0          |
+| Ours w/o past   | True       | True               | > 0           | 0            |
+| Ours w/o future | True       | True               | 0             | > 0          |
+| Ours w/o reg    | True       | True               | 0             | 0            |
+| BC w/ switch    | False      | True               | 0             | 0            |
+| BC w/ belief    | True       | False              | 0             | 0            |
+| BC              | False      | False              | 0             | 0            |
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.optim.optimizers import AdamConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from lerobot_beac.dataset import MODE_KEY
+from lerobot_beac.exploration import SweepExplorationConfig
+
+logger = logging.getLogger(__name__)
+
+
+@PreTrainedConfig.register_subclass("beac")
+@dataclass
+class BEACConfig(PreTrainedConfig):
+    """BEAC: Belief Exploration-Action Cloning.
+
+    The defaults are the paper's simulation setting: LSTM belief of 64 units, k = 10, MLP heads
+    and decoders with hidden layers of 64 units.
+
+    Method switches (see the module docstring for the paper's seven methods):
+        use_belief: encode the history (o_{<=t}, a_{<t}) into b_t with the LSTM B_phi. False: the
+            heads read the current observation o_t alone (BC, BC w/ switch).
+        use_mode_switching: learn pi_lambda(c_t | b_t) and run the exploration policy whenever it
+            predicts c_t = 0; L_action then covers the task-oriented steps only. False: imitate
+            every action, exploration included (BC, BC w/ belief).
+
+    Losses, L_total = L_action + alpha L_mode + beta L_future + gamma L_past:
+        k: horizon of the future and past decoders, G_eta(b_t, a_{t:t+k-1}) -> o_{t+k} and
+            G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}. Episodes must be longer than k.
+        alpha: weight of the mode loss L_mode (binary cross-entropy).
+        beta: weight of the future regulariser L_future; 0 removes the future decoder.
+        gamma: weight of the past regulariser L_past; 0 removes the past decoder.
+
+    Sizes:
+        belief_dim: size of the LSTM state b_t.
+        hidden_dim: width of the hidden layers of every MLP (mode head: 1 layer, action head:
+            2 layers, decoders: 1 layer).
+
+    Inference:
+        mode_threshold: c_t = 1 when pi_lambda(c_t = 1 | b_t) >= mode_threshold.
+        exploration: parameters of the sweep exploration policy
+            (`lerobot_beac.exploration.SweepExplorationConfig`); must be those the data was
+            recorded with (beac-record keeps them in `meta/beac_recording.json`).
+        exploration_table: instead of the sweep, an explicit feed-forward exploration policy: a
+            list of actions (each of the dataset's action size), cycled through in order.
+
+    Data:
+        mode_key: the dataset feature holding the mode label c_t (float 0/1, shape (1,)). It is a
+            training target, never a network input.
+
+    Optimisation (Adam): optimizer_lr, optimizer_weight_decay, optimizer_grad_clip_norm.
+    """
+
+    # Method switches.
+    use_belief: bool = True
+    use_mode_switching: bool = True
+    # Loss weights and the regularisation horizon.
+    k: int = 10
+    alpha: float = 1.0
+    beta: float = 1.0
+    gamma: float = 1.0
+    # Network sizes.
+    belief_dim: int = 64
+    hidden_dim: int = 64
+    # Inference.
+    mode_threshold: float = 0.5
+    exploration: dict = field(default_factory=lambda: SweepExplorationConfig().to_dict())
+    exploration_table: list[list[float]] | None = None
+    # Data.
+    mode_key: str = MODE_KEY
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    # Optimisation.
+    optimizer_lr: float = 1e-3
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.k < 1:
+            raise ValueError(f"k must be >= 1, got {self.k}.")
+        for name in ("alpha", "beta", "gamma"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")
+        if not self.use_belief and (self.beta > 0 or self.gamma > 0):
+            raise ValueError(
+                "The future/past regularisers act on the belief state: with use_belief=false set "
+                f"beta=0 and gamma=0 (got beta={self.beta}, gamma={self.gamma})."
+            )
+        if not 0.0 < self.mode_threshold < 1.0:
+            raise ValueError(f"mode_threshold must be in (0, 1), got {self.mode_threshold}.")
+        SweepExplorationConfig.from_dict(self.exploration)  # fails early on bad parameters
+        if self.exploration_table is not None and (
+            len(self.exploration_table) == 0 or len({len(a) for a in self.exploration_table}) != 1
+        ):
+            raise ValueError("exploration_table must be a non-empty list of actions of one size.")
+
+    @property
+    def uses_future(self) -> bool:
+        return self.use_belief and self.beta > 0
+
+    @property
+    def uses_past(self) -> bool:
+        return self.use_belief and self.gamma > 0
+
+    @property
+    def min_episode_length(self) -> int:
+        """Shortest episode the losses can use: the decoders need t+k or t-k inside it."""
+        return self.k + 1 if (self.uses_future or self.uses_past) else 1
+
+    # ------------------------------------------------------------------ LeRobot contract
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        """Keep o_t = observation.state as the only input; the mode label is a target."""
+        if OBS_STATE not in self.input_features:
+            raise ValueError(
+                f"BEAC needs a '{OBS_STATE}' input feature (the observation o_t); got {sorted(self.input_features)}."
+            )
+        if ACTION not in self.output_features:
+            raise ValueError(f"BEAC needs an '{ACTION}' output feature; got {sorted(self.output_features)}.")
+        if len(self.input_features[OBS_STATE].shape) != 1:
+            raise ValueError(
+                f"'{OBS_STATE}' must be a vector, got shape {self.input_features[OBS_STATE].shape}."
+            )
+        unused = sorted(k for k in self.input_features if k not in (OBS_STATE, self.mode_key))
+        if unused:
+            logger.warning("BEAC reads only '%s'; ignoring the input features %s.", OBS_STATE, unused)
+        self.input_features = {OBS_STATE: self.input_features[OBS_STATE]}
+        if self.exploration_table is not None and len(self.exploration_table[0]) != self.action_dim:
+            raise ValueError(
+                f"exploration_table actions have {len(self.exploration_table[0])} values but the dataset's "
+                f"actions have {self.action_dim}."
+            )
+        if self.exploration_table is None and self.use_mode_switching and self.action_dim < 3:
+            raise ValueError(
+                f"The sweep exploration policy moves in X, Y, Z but the actions have {self.action_dim} values; "
+                "give an explicit --policy.exploration_table."
+            )
+
+    @property
+    def obs_dim(self) -> int:
+        return self.input_features[OBS_STATE].shape[0]
+
+    @property
+    def action_dim(self) -> int:
+        return self.output_features[ACTION].shape[0]
+
+    # Whole episodes are assembled by the preprocessor (`BEACEpisodeWindowStep`) from each
+    # sampled frame, so LeRobot's loader yields single frames, its fast path.
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,255 @@
+"""BEAC: Belief Exploration-Action Cloning (the paper's "Proposed method" and Alg. 1).
+
+`BEAC` (an `nn.Module`) owns the maths: the belief encoder B_phi, the mode-switching head
+pi_lambda, the task-oriented action head pi_theta, the future and past decoders G_eta and G_nu,
+and the four losses. `BEACPolicy` owns the LeRobot contract: `forward` for training on whole
+episodes, and a stateful `select_action` that runs the exploration policy whenever the
+predicted mode is 0.
+
+Shapes: B batch, T time steps, D observation size, A action size, H belief size. Observations
+and actions are in the preprocessor's normalised space throughout.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.processor import NormalizerProcessorStep, TransitionKey, create_transition
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+
+from lerobot_beac.configuration_beac import BEACConfig
+from lerobot_beac.exploration import ExplorationPolicy
+
+# Where the preprocessor's window step marks the frames past an episode's end: (B, T), True = padding.
+EPISODE_PAD_KEY = f"{OBS_STATE}_is_pad"
+
+
+def mlp(in_dim: int, hidden_dim: int, n_hidden: int, out_dim: int) -> nn.Sequential:
+    layers, dim = [], in_dim
+    for _ in range(n_hidden):
+        layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
+        dim = hidden_dim
+    return nn.Sequential(*layers, nn.Linear(dim, out_dim))
+
+
+def shift(x: Tensor, steps: int) -> Tensor:
+    """x[:, t - steps] along time (dim 1), zero where that falls outside [0, T)."""
+    if steps == 0:
+        return x
+    out = torch.zeros_like(x)
+    if steps > 0:
+        out[:, steps:] = x[:, :-steps]
+    else:
+        out[:, :steps] = x[:, -steps:]
+    return out
+
+
+def masked_mean(values: Tensor, weights: Tensor) -> Tensor:
+    """Weighted mean of (B, T) values; 0 when nothing is weighted."""
+    return (values * weights).sum() / weights.sum().clamp(min=1.0)
+
+
+class BEAC(nn.Module):
+    def __init__(self, config: BEACConfig, obs_dim: int, action_dim: int):
+        super().__init__()
+        self.config = config
+        k, h = config.k, config.hidden_dim
+        # B_phi(b_t | o_{<=t}, a_{<t}): at step t the LSTM reads (o_t, a_{t-1}).
+        if config.use_belief:
+            self.belief_encoder = nn.LSTM(obs_dim + action_dim, config.belief_dim, batch_first=True)
+            belief_dim = config.belief_dim
+        else:  # BC, BC w/ switch: the heads read o_t itself.
+            self.belief_encoder = None
+            belief_dim = obs_dim
+        # pi_lambda(c_t | b_t): one hidden layer, sigmoid output (as a logit here).
+        self.mode_head = mlp(belief_dim, h, 1, 1) if config.use_mode_switching else None
+        # pi_theta(a_t | b_t): two hidden layers.
+        self.action_head = mlp(belief_dim, h, 2, action_dim)
+        # G_eta(b_t, a_{t:t+k-1}) -> o_{t+k} and G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}: one hidden layer.
+        self.future_decoder = mlp(belief_dim + k * action_dim, h, 1, obs_dim) if config.uses_future else None
+        self.past_decoder = mlp(belief_dim + k * action_dim, h, 1, obs_dim) if config.uses_past else None
+
+    def encode(self, obs: Tensor, prev_action: Tensor, state=None) -> tuple[Tensor, tuple | None]:
+        """b_t for every step of (B, T, D) observations and (B, T, A) previous actions a_{t-1}."""
+        if self.belief_encoder is None:
+            return obs, None
+        belief, state = self.belief_encoder(torch.cat([obs, prev_action], dim=-1), state)
+        return belief, state
+
+    def mode_logit(self, belief: Tensor) -> Tensor:
+        """logit of pi_lambda(c_t = 1 | b_t), (B, T)."""
+        return self.mode_head(belief).squeeze(-1)
+
+    @torch.no_grad()
+    def teacher_forced(self, obs: Tensor, action: Tensor) -> tuple[Tensor | None, Tensor]:
+        """Predictions on recorded episodes, the belief fed the recorded a_{t-1}:
+        pi_lambda(c_t = 1 | b_t) (B, T) (None without mode switching) and pi_theta(b_t) (B, T, A)."""
+        belief, _ = self.encode(obs, shift(action, 1))
+        mode_prob = torch.sigmoid(self.mode_logit(belief)) if self.mode_head is not None else None
+        return mode_prob, self.action_head(belief)
+
+    def losses(self, obs: Tensor, action: Tensor, mode: Tensor, valid: Tensor) -> dict[str, Tensor]:
+        """The four losses of Eq. (total loss) on whole episodes, teacher-forced.
+
+        Args:
+            obs: (B, T, D) o_t.  action: (B, T, A) a_t.  mode: (B, T) c_t in {0, 1}.
+            valid: (B, T) float, 1 on real frames, 0 on padding past an episode's end.
+        """
+        cfg, k = self.config, self.config.k
+        belief, _ = self.encode(obs, shift(action, 1))  # a_{-1} = 0
+        out = {}
+
+        # L_action: c_t ||a_t - pi_theta(b_t)||^2; the exploration steps are not imitated
+        # (BC variants, without mode switching, imitate every step).
+        action_weight = valid * mode if cfg.use_mode_switching else valid
+        action_error = (self.action_head(belief) - action).pow(2).sum(-1)
+        out["action"] = masked_mean(action_error, action_weight)
+
+        # L_mode: binary cross-entropy of pi_lambda(b_t) against c_t.
+        if self.mode_head is not None:
+            bce = F.binary_cross_entropy_with_logits(self.mode_logit(belief), mode, reduction="none")
+            out["mode"] = masked_mean(bce, valid)
+
+        # L_future: ||o_{t+k} - G_eta(b_t, a_{t:t+k-1})||^2 where t+k is inside the episode.
+        if self.future_decoder is not None:
+            future_actions = torch.cat([shift(action, -j) for j in range(k)], dim=-1)
+            pred = self.future_decoder(torch.cat([belief, future_actions], dim=-1))
+            error = (pred - shift(obs, -k)).pow(2).sum(-1)
+            out["future"] = masked_mean(error, valid * shift(valid, -k))
+
+        # L_past: ||o_{t-k} - G_nu(b_t, a_{t-k:t-1})||^2 where t-k >= 0.
+        if self.past_decoder is not None:
+            past_actions = torch.cat([shift(action, k - j) for j in range(k)], dim=-1)
+            pred = self.past_decoder(torch.cat([belief, past_actions], dim=-1))
+            error = (pred - shift(obs, k)).pow(2).sum(-1)
+            out["past"] = masked_mean(error, valid * shift(valid, k))
+
+        weights = {"action": 1.0, "mode": cfg.alpha, "future": cfg.beta, "past": cfg.gamma}
+        out["total"] = sum(weights[name] * value for name, value in out.items())
+        return out
+
+
+class BEACPolicy(PreTrainedPolicy):
+    config_class = BEACConfig
+    name = "beac"
+
+    def __init__(self, config: BEACConfig, dataset_stats: dict | None = None, **kwargs):
+        """
+        Args:
+            config: the policy configuration; its features come from the dataset.
+            dataset_stats: the dataset's statistics. Used once, to express the exploration
+                policy's actions in the normalised action space that the postprocessor
+                un-normalises, so that they reach the env exactly as designed; the result is a
+                buffer, saved with the weights.
+        """
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = BEAC(config, config.obs_dim, config.action_dim)
+
+        table = torch.from_numpy(
+            ExplorationPolicy.for_actions(config.action_dim, config.exploration, config.exploration_table)
+        )
+        # pi^exploration in normalised action units, (cycle, A); NaN until stats are known.
+        self.register_buffer("exploration_actions", torch.full_like(table, float("nan")))
+        if dataset_stats is not None and ACTION in dataset_stats:
+            normalizer = NormalizerProcessorStep(
+                features={ACTION: config.output_features[ACTION]},
+                norm_map=config.normalization_mapping,
+                stats={ACTION: dataset_stats[ACTION]},
+            )
+            normalized = normalizer(create_transition(action=table))[TransitionKey.ACTION]
+            self.exploration_actions.copy_(normalized)
+        self.reset()
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self):
+        """Clear the per-episode inference state of every batch element."""
+        self._belief_state = None  # LSTM (h, c), each (1, B, H)
+        self._prev_action = None  # a_{t-1}, (B, A), normalised
+        self._phase = None  # exploration phase, (B,) long: advances only where c_t = 0
+        self.last_mode = None  # c_t chosen at the last step, (B,) long (for analysis)
+
+    def _check_sizes(self, obs: Tensor, action: Tensor | None = None) -> None:
+        for name, tensor, size in [
+            (OBS_STATE, obs, self.config.obs_dim),
+            (ACTION, action, self.config.action_dim),
+        ]:
+            if tensor is not None and tensor.shape[-1] != size:
+                raise ValueError(
+                    f"'{name}' has {tensor.shape[-1]} values but the policy was trained on {size}: "
+                    "the data does not match the checkpoint's features."
+                )
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        obs, action = batch[OBS_STATE], batch[ACTION]
+        self._check_sizes(obs, action)
+        if obs.ndim != 3:
+            raise ValueError(
+                f"BEAC trains on whole episodes, (B, T, D) observations, but got {tuple(obs.shape)}. The "
+                "episodes are assembled by the preprocessor's BEACEpisodeWindowStep from each sampled frame: "
+                "build the processors with make_beac_pre_post_processors (lerobot-train does)."
+            )
+        valid = (~batch[EPISODE_PAD_KEY]).float()
+        if self.config.use_mode_switching:
+            if self.config.mode_key not in batch:
+                raise KeyError(
+                    f"The batch has no mode label '{self.config.mode_key}', which mode switching needs. "
+                    "Record the dataset with beac-record, or train a BC variant (use_mode_switching=false)."
+                )
+            mode = batch[self.config.mode_key].float()
+        else:
+            mode = torch.ones_like(valid)
+        losses = self.model.losses(obs, action, mode, valid)
+        return losses["total"], {
+            f"loss_{name}": value.item() for name, value in losses.items() if name != "total"
+        }
+
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """a_t for each env of the batch, in normalised units (the postprocessor un-normalises).
+
+        Alg. 1, testing phase: b_t = B_phi(o_{<=t}, a_{<t}); c_t = pi_lambda(b_t); a_t from the
+        exploration policy if c_t = 0 (its phase advancing only then), from pi_theta if c_t = 1.
+        The executed a_t is fed back as a_{t-1} of the next step.
+        """
+        obs = batch[OBS_STATE]
+        self._check_sizes(obs)
+        B = obs.shape[0]
+        if self._prev_action is None:
+            if torch.isnan(self.exploration_actions).any():
+                raise RuntimeError(
+                    "The exploration actions were never normalised: build the policy with dataset_stats "
+                    "or load it from a checkpoint."
+                )
+            self._prev_action = torch.zeros(B, self.config.action_dim, device=obs.device, dtype=obs.dtype)
+            self._phase = torch.zeros(B, dtype=torch.long, device=obs.device)
+        elif self._prev_action.shape[0] != B:
+            raise ValueError(
+                f"The batch has {B} envs but the episode started with {self._prev_action.shape[0]}: "
+                "call policy.reset() at the start of each episode."
+            )
+        belief, self._belief_state = self.model.encode(
+            obs[:, None], self._prev_action[:, None], self._belief_state
+        )
+        belief = belief[:, 0]
+        task_action = self.model.action_head(belief)
+        if self.model.mode_head is not None:
+            mode = (torch.sigmoid(self.model.mode_logit(belief)) >= self.config.mode_threshold).long()
+        else:
+            mode = torch.ones(B, dtype=torch.long, device=obs.device)
+        explore_action = self.exploration_actions[self._phase % len(self.exploration_actions)].to(obs.dtype)
+        action = torch.where(mode[:, None].bool(), task_action, explore_action)
+        self._phase = ExplorationPolicy.advance(self._phase, mode)
+        self._prev_action = action
+        self.last_mode = mode
+        return action
+
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        return self.select_action(batch)[:, None]

@@ -1,0 +1,241 @@
+"""Pre- and post-processors of the BEAC policy, and its whole-episode training windows.
+
+BEAC's belief at step t depends on the whole history since the episode's start, and its
+losses are taken at every step of an episode. LeRobot's windowed loader (``delta_timestamps``)
+formats every frame of every window through `datasets`, ~55 samples/s at 160-frame windows on
+two cores. Instead, lerobot-train loads single frames (its fast path) and the first
+preprocessor step, `BEACEpisodeWindowStep`, replaces each sampled frame by its whole episode,
+gathered from an in-memory copy of the dataset (a few MB for hundreds of episodes). LeRobot's
+sampler still decides what is trained on and in which order (shuffling, epochs, resuming,
+`--dataset.episodes`), and LeRobot's normaliser then normalises the episodes.
+
+At inference (lerobot-eval, `select_action`) batches carry no dataset ``index``, and the step
+passes them through unchanged.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStep,
+    ProcessorStepRegistry,
+    TransitionKey,
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_beac.configuration_beac import BEACConfig
+from lerobot_beac.dataset import load_episodes
+from lerobot_beac.modeling_beac import EPISODE_PAD_KEY
+
+logger = logging.getLogger(__name__)
+
+
+class EpisodeTable:
+    """Every episode of a dataset as padded tensors, indexed by LeRobot's global frame index.
+
+    Attributes:
+        state: (E, T_max, D) observations, zero past each episode's end.
+        action: (E, T_max, A) actions.
+        mode: (E, T_max) mode labels c_t (zeros if the dataset has none and none is needed).
+        length: (E,) episode lengths.
+    """
+
+    def __init__(self, episodes: list[dict[str, np.ndarray]]):
+        lengths = [len(ep["state"]) for ep in episodes]
+        t_max = max(lengths)
+        E, D, A = len(episodes), episodes[0]["state"].shape[1], episodes[0]["action"].shape[1]
+        self.state = torch.zeros(E, t_max, D)
+        self.action = torch.zeros(E, t_max, A)
+        self.mode = torch.zeros(E, t_max)
+        self.length = torch.tensor(lengths)
+        n_frames = max(int(ep["index"][-1]) for ep in episodes) + 1
+        self._episode_of = torch.full((n_frames,), -1, dtype=torch.long)
+        self._offset_of = torch.zeros(n_frames, dtype=torch.long)
+        for e, ep in enumerate(episodes):
+            T = len(ep["state"])
+            self.state[e, :T] = torch.from_numpy(ep["state"])
+            self.action[e, :T] = torch.from_numpy(ep["action"])
+            if "mode" in ep:
+                self.mode[e, :T] = torch.from_numpy(ep["mode"])
+            index = torch.from_numpy(ep["index"]).long()
+            self._episode_of[index] = e
+            self._offset_of[index] = torch.arange(T)
+
+    @classmethod
+    def from_dataset(
+        cls, repo_id: str | None, root: str, mode_key: str | None, min_length: int, k: int
+    ) -> EpisodeTable:
+        """Load and check a dataset: the label ``mode_key`` (None: not needed) must be 0/1, and
+        episodes must have at least ``min_length`` frames (the k-step decoders need t+k or t-k)."""
+        episodes = load_episodes(root, repo_id, OBS_STATE, mode_key)
+        if not episodes:
+            raise ValueError(f"The dataset at {root} has no episodes.")
+        if mode_key is not None:
+            labels = np.unique(np.concatenate([ep["mode"] for ep in episodes]))
+            if not set(labels.tolist()) <= {0.0, 1.0}:
+                raise ValueError(
+                    f"The mode label '{mode_key}' of {root} must be 0 (exploration policy) or 1 (task-oriented "
+                    f"action); found the values {labels[:10].tolist()}."
+                )
+        short = [i for i, ep in enumerate(episodes) if len(ep["state"]) < min_length]
+        if short:
+            raise ValueError(
+                f"Episodes {short[:10]}{'...' if len(short) > 10 else ''} of {root} have fewer than "
+                f"{min_length} frames, too short for the k = {k} step future/past regularisers. "
+                "Drop them with --dataset.episodes, or lower --policy.k."
+            )
+        return cls(episodes)
+
+    def windows(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Whole episodes for the sampled global frame indices (B,): padded to the longest of them."""
+        index = index.long().cpu()
+        if index.max() >= len(self._episode_of) or (self._episode_of[index] < 0).any():
+            raise IndexError(
+                "A sampled frame index is not in the loaded dataset: was the dataset re-recorded?"
+            )
+        episode = self._episode_of[index]
+        t_max = int(self.length[episode].max())
+        steps = torch.arange(t_max)
+        return {
+            "state": self.state[episode, :t_max],
+            "action": self.action[episode, :t_max],
+            "mode": self.mode[episode, :t_max],
+            "is_pad": steps[None] >= self.length[episode][:, None],
+            "episode": episode,
+            "offset": self._offset_of[index],
+        }
+
+
+@ProcessorStepRegistry.register(name="beac_episode_windows")
+@dataclass
+class BEACEpisodeWindowStep(ProcessorStep):
+    """Replace each sampled training frame by its whole episode (see the module docstring).
+
+    Outputs ``observation.state`` (B, T, D), ``action`` (B, T, A), the mode label (B, T) and
+    ``observation.state_is_pad`` (B, T), True past each episode's end. Before replacing, it
+    checks that the frame LeRobot loaded is the one the table holds at that index, so a stale
+    or misaligned table fails loudly instead of training on the wrong labels.
+
+    Attributes:
+        repo_id, root: the training dataset (recorded in the checkpoint, for ``--resume``).
+        mode_key: the mode label to carry along (None for the BC variants, which ignore it).
+        min_episode_length, k: episodes must be this long for the k-step decoders (checked on load).
+    """
+
+    repo_id: str | None = None
+    root: str | None = None
+    mode_key: str | None = "observation.mode"
+    min_episode_length: int = 1
+    k: int = 10
+
+    def __post_init__(self):
+        self._table: EpisodeTable | None = None
+
+    def _load(self) -> EpisodeTable:
+        if self._table is None:
+            if self.root is None:
+                raise RuntimeError(
+                    "BEACEpisodeWindowStep does not know the training dataset. lerobot-train provides it; "
+                    "elsewhere pass dataset_meta to make_beac_pre_post_processors."
+                )
+            self._table = EpisodeTable.from_dataset(
+                self.repo_id, self.root, self.mode_key, self.min_episode_length, self.k
+            )
+            logger.info(
+                "BEAC: %d episodes of %s in memory for whole-episode training",
+                len(self._table.length),
+                self.root,
+            )
+        return self._table
+
+    def __call__(self, transition):
+        observation = transition.get(TransitionKey.OBSERVATION) or {}
+        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        state = observation.get(OBS_STATE)
+        if "index" not in complementary or state is None or state.ndim != 2:
+            return transition  # inference, or already whole episodes
+        table = self._load()
+        w = table.windows(complementary["index"])
+        loaded = table.state[w["episode"], w["offset"]]
+        if not torch.allclose(loaded, state.detach().cpu().float(), atol=1e-5):
+            raise ValueError(
+                "The frames LeRobot loaded do not match the in-memory episodes at the same index; "
+                f"the dataset at {self.root} changed since the table was loaded."
+            )
+        if self.mode_key is not None:
+            if self.mode_key not in observation:
+                raise KeyError(
+                    f"The batch has no mode label '{self.mode_key}': it did not survive LeRobot's loader."
+                )
+            label = torch.as_tensor(observation[self.mode_key]).reshape(-1).cpu().float()
+            if not torch.equal(table.mode[w["episode"], w["offset"]], label):
+                raise ValueError(
+                    "The mode labels in the batch do not match the in-memory episodes at the same index."
+                )
+        new = dict(transition)
+        new[TransitionKey.OBSERVATION] = {**observation, OBS_STATE: w["state"].to(state.dtype)}
+        if self.mode_key is not None:
+            new[TransitionKey.OBSERVATION][self.mode_key] = w["mode"]
+        new[TransitionKey.ACTION] = w["action"].to(state.dtype)
+        new[TransitionKey.COMPLEMENTARY_DATA] = {**complementary, EPISODE_PAD_KEY: w["is_pad"]}
+        return new
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "repo_id": self.repo_id,
+            "root": self.root,
+            "mode_key": self.mode_key,
+            "min_episode_length": self.min_episode_length,
+            "k": self.k,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features  # per-frame feature shapes are unchanged; a time axis is added in training only
+
+
+def make_beac_pre_post_processors(
+    config: BEACConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+    dataset_meta: Any | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """LeRobot's default steps (rename, batch, device, normalise / un-normalise, to CPU), with
+    `BEACEpisodeWindowStep` first in the preprocessor.
+
+    ``dataset_meta`` names the training dataset; lerobot-train does not pass it to policy
+    processor factories, so, as LeRobot's own GR00T processor does, it falls back to the
+    metadata that `make_policy` leaves on the config.
+    """
+    dataset_meta = dataset_meta or getattr(config, "_runtime_dataset_meta", None)
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    windows = BEACEpisodeWindowStep(
+        repo_id=getattr(dataset_meta, "repo_id", None),
+        root=str(dataset_meta.root) if dataset_meta is not None else None,
+        mode_key=config.mode_key if config.use_mode_switching else None,
+        min_episode_length=config.min_episode_length,
+        k=config.k,
+    )
+    return make_policy_processor_pipelines(
+        input_steps=[
+            windows,
+            steps.rename_observations,
+            steps.add_batch_dim,
+            steps.to_device,
+            steps.normalize,
+        ],
+        output_steps=[steps.unnormalize, steps.to_cpu],
+    )

@@ -1,0 +1,141 @@
+"""BEAC's training data path: whole episodes from LeRobot's loader, with the label intact."""
+
+import numpy as np
+import pytest
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from lerobot_beac.configuration_beac import BEACConfig
+from lerobot_beac.dataset import MODE_KEY, VIDEO_BACKEND, load_episodes
+from lerobot_beac.modeling_beac import EPISODE_PAD_KEY
+
+REPO_ID = "local/invisible_push_test"
+
+
+def _pipeline(root, repo_id=REPO_ID, **policy_kwargs):
+    """Policy and processors built the way lerobot-train builds them."""
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
+    cfg = BEACConfig(device="cpu", push_to_hub=False, **policy_kwargs)
+    policy = make_policy(cfg, ds_meta=dataset.meta)
+    preprocessor, postprocessor = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
+    return dataset, policy, preprocessor, postprocessor
+
+
+def _batch(dataset, indices):
+    return torch.utils.data.default_collate([dataset[i] for i in indices])
+
+
+def test_label_and_episodes_reach_forward_intact(recorded_dataset):
+    root, _ = recorded_dataset
+    dataset, policy, preprocessor, _ = _pipeline(root)
+    episodes = load_episodes(root, REPO_ID)
+    bounds = [(int(e["dataset_from_index"]), int(e["dataset_to_index"])) for e in dataset.meta.episodes]
+    indices = [bounds[2][0] + 5, bounds[0][0], bounds[4][1] - 1]  # frames of episodes 2, 0 and 4
+    batch = preprocessor(_batch(dataset, indices))
+    lengths = [len(episodes[e]["state"]) for e in (2, 0, 4)]
+    T = max(lengths)
+    assert batch[OBS_STATE].shape == (3, T, 12) and batch[ACTION].shape == (3, T, 3)
+    assert batch[MODE_KEY].shape == (3, T) and batch[EPISODE_PAD_KEY].shape == (3, T)
+    stats = dataset.meta.stats
+    for row, (e, L) in enumerate(zip((2, 0, 4), lengths, strict=True)):
+        np.testing.assert_array_equal(
+            batch[MODE_KEY][row, :L].numpy(), episodes[e]["mode"]
+        )  # the label, aligned
+        assert not batch[EPISODE_PAD_KEY][row, :L].any() and batch[EPISODE_PAD_KEY][row, L:].all()
+        expected = (episodes[e]["state"] - stats[OBS_STATE]["mean"]) / (stats[OBS_STATE]["std"] + 1e-8)
+        np.testing.assert_allclose(batch[OBS_STATE][row, :L].numpy(), expected, rtol=1e-5, atol=1e-5)
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and info["loss_mode"] > 0
+
+
+def test_through_lerobots_dataloader(recorded_dataset):
+    root, _ = recorded_dataset
+    dataset, policy, preprocessor, _ = _pipeline(root)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=8, shuffle=True)
+    for _, raw in zip(range(3), loader, strict=False):
+        batch = preprocessor(raw)
+        assert batch[OBS_STATE].ndim == 3
+        loss, _ = policy.forward(batch)
+        loss.backward()
+
+
+def test_a_misaligned_or_lost_label_fails(recorded_dataset):
+    root, _ = recorded_dataset
+    dataset, _, preprocessor, _ = _pipeline(root)
+    raw = _batch(dataset, [3, 40])
+    preprocessor(raw)  # loads the table
+    windows = preprocessor.steps[0]
+    windows._table.mode[:] = 1.0 - windows._table.mode  # labels no longer those of the frames
+    with pytest.raises(ValueError, match="mode labels in the batch do not match"):
+        preprocessor(_batch(dataset, [3, 40]))
+    without_label = {k: v for k, v in _batch(dataset, [3, 40]).items() if k != MODE_KEY}
+    with pytest.raises(KeyError, match="no mode label"):
+        preprocessor(without_label)
+
+
+def test_inference_batches_pass_through(recorded_dataset):
+    root, _ = recorded_dataset
+    _, policy, preprocessor, postprocessor = _pipeline(root)
+    obs = {OBS_STATE: torch.zeros(2, 12), "task": ["", ""]}
+    batch = preprocessor(obs)
+    assert batch[OBS_STATE].shape == (2, 12)
+    policy.reset()
+    assert postprocessor(policy.select_action(batch)).shape == (2, 3)
+
+
+def test_any_dataset_with_a_label_real_robot_layout(synthetic_dataset):
+    root = synthetic_dataset()
+    dataset, policy, preprocessor, _ = _pipeline(root, "local/synthetic", k=5)
+    assert policy.config.obs_dim == 14 and policy.config.action_dim == 4
+    batch = preprocessor(_batch(dataset, [0, 31, 60]))
+    assert batch[OBS_STATE].shape == (3, 40, 14)
+    loss, _ = policy.forward(batch)
+    loss.backward()
+
+
+@pytest.mark.parametrize(
+    "dataset_kwargs, policy_kwargs, message",
+    [
+        ({"with_mode": False}, {}, "no mode label feature 'observation.mode'"),
+        ({"labels": (0.0, 2.0)}, {}, r"must be 0 \(exploration policy\) or 1"),
+        ({"lengths": (30, 8, 40)}, {"k": 10}, r"Episodes \[1\].*fewer than 11 frames"),
+    ],
+)
+def test_bad_datasets_give_clear_errors(synthetic_dataset, dataset_kwargs, policy_kwargs, message):
+    root = synthetic_dataset(**dataset_kwargs)
+    dataset, _, preprocessor, _ = _pipeline(root, "local/synthetic", **policy_kwargs)
+    with pytest.raises(ValueError, match=message):
+        preprocessor(_batch(dataset, [0, 1]))
+
+
+def test_bc_variants_train_without_a_label(synthetic_dataset):
+    root = synthetic_dataset(with_mode=False)
+    dataset, policy, preprocessor, _ = _pipeline(
+        root, "local/synthetic", use_mode_switching=False, beta=0.0, gamma=0.0
+    )
+    loss, info = policy.forward(preprocessor(_batch(dataset, [0, 40])))
+    assert set(info) == {"loss_action"} and torch.isfinite(loss)
+
+
+def test_offline_metrics(recorded_dataset, tmp_path):
+    from lerobot_beac.offline_metrics import offline_metrics
+
+    root, _ = recorded_dataset
+    _, policy, preprocessor, postprocessor = _pipeline(root)
+    head = policy.model.mode_head[-1]
+    torch.nn.init.zeros_(head.weight)
+    head.bias.data.fill_(50.0)  # predicts c_t = 1 everywhere
+    torch.nn.init.zeros_(policy.model.action_head[-1].weight)
+    torch.nn.init.zeros_(policy.model.action_head[-1].bias)  # predicts the mean action
+    for saved in (policy, preprocessor, postprocessor):
+        saved.save_pretrained(tmp_path)
+    metrics = offline_metrics(tmp_path, root, REPO_ID)
+    episodes = load_episodes(root, REPO_ID)
+    modes = np.concatenate([e["mode"] for e in episodes])
+    assert metrics.frames == len(modes) and metrics.action_frames == int(modes.sum())
+    assert metrics.mode_accuracy == pytest.approx(100 * modes.mean())
+    task_actions = np.concatenate([e["action"][e["mode"] > 0.5] for e in episodes])
+    mean = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).meta.stats[ACTION]["mean"]
+    assert metrics.action_mse == pytest.approx(((task_actions - mean) ** 2).mean(), rel=1e-4)
