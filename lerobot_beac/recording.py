@@ -135,6 +135,8 @@ class RecordingSummary:
         return self.successes / self.attempts if self.attempts else float("nan")
 
     def __str__(self) -> str:
+        if self.attempts == 0 and not self.interrupted:
+            return f"Nothing to record: the dataset at {self.root} already holds {self.episodes} episodes ({self.frames} frames)"
         head = "Interrupted after" if self.interrupted else "Recorded"
         return (
             f"{head} {self.new_episodes} episodes ({self.new_frames} frames) in {self.seconds:.1f} s; "

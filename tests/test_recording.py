@@ -172,6 +172,9 @@ def test_interrupted_recording_keeps_episodes_and_resumes(tmp_path, monkeypatch)
         RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=4, resume=True), progress=False
     )
     assert summary.new_episodes == 0 and summary.episodes == 4
+    assert str(summary).startswith("Nothing to record: the dataset at") and "already holds 4 episodes" in str(
+        summary
+    )
 
 
 def test_failed_demonstrations_are_dropped(tmp_path, monkeypatch):
