@@ -5,7 +5,9 @@ regression from either
 
 * the instantaneous observation o_t, or
 * the history (o_t, ..., o_{t-H+1}, a_{t-1}, ..., a_{t-H}) over the last H steps
-  (zero-padded before the episode's start),
+  (zero-padded before the episode's start), or
+* a trained policy's belief b_t (teacher-forced on the recorded episode), if a checkpoint is
+  given: how much of the hidden state the learned belief encoder has captured,
 
 fitted on 80% of the episodes and scored (R^2) on the other 20%, on all frames and on the
 task-oriented frames (c_t = 1) alone. If o_t told where the object is, the two would agree.
@@ -53,18 +55,45 @@ def r2_score(y: np.ndarray, pred: np.ndarray) -> np.ndarray:
 
 @dataclass
 class ProbeResult:
-    history: int
+    history: int  # 0: the belief of a checkpoint
     penalty: float
     r2_all: tuple[float, float]  # (X, Y) on all test frames
     r2_task: tuple[float, float]  # (X, Y) on the test frames with c_t = 1
 
     @property
     def label(self) -> str:
+        if self.history == 0:
+            return "BEAC belief b_t"
         return "o_t (instantaneous)" if self.history == 1 else f"history, H = {self.history}"
 
 
+def belief_states(policy_path, episodes: list[dict]) -> list[dict]:
+    """The episodes with ``belief`` (T, H): a checkpoint's b_t, fed the recorded o_t and a_{t-1}."""
+    import torch
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.constants import ACTION, OBS_STATE
+
+    from lerobot_beac import processor_beac  # noqa: F401  (registers the checkpoint's processor step)
+    from lerobot_beac.modeling_beac import BEACPolicy, shift
+
+    policy = BEACPolicy.from_pretrained(policy_path).eval()
+    if policy.model.belief_encoder is None:
+        raise ValueError(f"The policy at {policy_path} has no belief encoder (use_belief=false).")
+    preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=str(policy_path))
+    out = []
+    with torch.no_grad():
+        for ep in episodes:
+            batch = preprocessor(
+                {OBS_STATE: torch.from_numpy(ep["state"])[None], ACTION: torch.from_numpy(ep["action"])[None]}
+            )
+            belief, _ = policy.model.encode(batch[OBS_STATE], shift(batch[ACTION], 1))
+            out.append({**ep, "belief": belief[0].numpy()})
+    return out
+
+
 def probe(episodes: list[dict], history: int, test_fraction: float = 0.2) -> ProbeResult:
-    """Fit and score the probe for one history length (episodes need ``object_xy``)."""
+    """Fit and score the probe for one history length (episodes need ``object_xy``); history 0
+    probes the episodes' ``belief`` instead (see `belief_states`)."""
     n_test = max(1, round(test_fraction * len(episodes)))
     n_val = max(1, round(test_fraction * (len(episodes) - n_test)))
     if len(episodes) - n_test - n_val < 1:
@@ -76,7 +105,12 @@ def probe(episodes: list[dict], history: int, test_fraction: float = 0.2) -> Pro
     }
     data = {
         name: (
-            np.concatenate([history_features(e["state"], e["action"], history) for e in eps]),
+            np.concatenate(
+                [
+                    e["belief"] if history == 0 else history_features(e["state"], e["action"], history)
+                    for e in eps
+                ]
+            ),
             np.concatenate([e["object_xy"] for e in eps]),
             np.concatenate([e["mode"] for e in eps]) > 0.5,
         )

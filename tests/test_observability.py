@@ -117,3 +117,23 @@ def test_observability_cli_errors(recorded_dataset, tmp_path):
         )
         == 2
     )
+
+
+def test_belief_probe_of_a_checkpoint(recorded_dataset, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_beac.configuration_beac import BEACConfig
+    from lerobot_beac.dataset import VIDEO_BACKEND
+    from lerobot_beac.observability import belief_states
+
+    root, _ = recorded_dataset
+    meta = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).meta
+    cfg = BEACConfig(device="cpu", push_to_hub=False)
+    policy = make_policy(cfg, ds_meta=meta)
+    for saved in (policy, *make_pre_post_processors(cfg, dataset_stats=meta.stats)):
+        saved.save_pretrained(tmp_path)
+    episodes = belief_states(tmp_path, replay_dataset(root, REPO_ID))
+    assert all(ep["belief"].shape == (len(ep["state"]), cfg.belief_dim) for ep in episodes)
+    result = probe(episodes, 0)
+    assert result.label == "BEAC belief b_t" and all(np.isfinite(result.r2_all))

@@ -20,7 +20,7 @@ from pathlib import Path
 from lerobot.utils.utils import init_logging
 
 from gym_invisible_push import DEFAULT_LAYOUT
-from lerobot_beac.observability import plot_demonstrations, probe, results_table
+from lerobot_beac.observability import belief_states, plot_demonstrations, probe, results_table
 from lerobot_beac.recording import RecordingError
 from lerobot_beac.replay import ReplayDivergedError, replay_dataset
 
@@ -38,6 +38,11 @@ def main(argv: list[str] | None = None) -> int:
         "--history", type=int, nargs="+", default=[10, 25, 50, 100], help="history lengths H to probe"
     )
     parser.add_argument(
+        "--policy-path",
+        type=Path,
+        help="also probe this BEAC checkpoint's belief b_t (a pretrained_model folder)",
+    )
+    parser.add_argument(
         "--plot-episodes", type=int, nargs="+", default=[0, 1, 2, 3], help="episode indices to plot"
     )
     args = parser.parse_args(argv)
@@ -52,6 +57,12 @@ def main(argv: list[str] | None = None) -> int:
         logging.error("--plot-episodes %s out of range: the dataset has %d episodes", bad, len(episodes))
         return 2
     results = [probe(episodes, h) for h in [1, *args.history]]
+    if args.policy_path is not None:
+        try:
+            results.append(probe(belief_states(args.policy_path, episodes), 0))
+        except (ValueError, FileNotFoundError) as err:
+            logging.error("%s", err)
+            return 2
     args.out_dir.mkdir(parents=True, exist_ok=True)
     (args.out_dir / "observability.json").write_text(
         json.dumps({"episodes": len(episodes), "results": [asdict(r) for r in results]}, indent=2)
@@ -59,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     figure = args.out_dir / "demonstrations_xy.png"
     plot_demonstrations([episodes[i] for i in args.plot_episodes], figure, DEFAULT_LAYOUT)
     print(results_table(results))
-    best = max(results[1:], key=lambda r: sum(r.r2_task))
+    best = max((r for r in results if r.history > 1), key=lambda r: sum(r.r2_task))
     logging.info(
         "Object XY on the task-oriented frames of %d held-out episodes: R^2 from o_t X %.2f / Y %.2f, "
         "from the history (best H=%d) X %.2f / Y %.2f; wrote %s and %s",
