@@ -42,11 +42,11 @@ GRIP_SITE = "robot0:grip"
 # and added to the current quaternion by every action, which keeps it.
 _GRIPPER_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
 
-CAMERA_CONFIG = {
-    "distance": 1.25,
-    "azimuth": 150.0,
-    "elevation": -35.0,
-    "lookat": np.array([1.27, 0.75, 0.42]),
+CAMERA_CONFIG = {  # from beyond the table, looking back at the robot: the sweeps run towards the camera
+    "distance": 1.0,
+    "azimuth": 180.0,
+    "elevation": -55.0,
+    "lookat": np.array([1.22, 0.85, 0.42]),
 }
 
 # How far the mocap target may lead the gripper (m): bounds the pushing force.
