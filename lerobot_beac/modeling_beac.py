@@ -46,8 +46,11 @@ def shift(x: Tensor, steps: int) -> Tensor:
     return out
 
 
-def masked_mean(values: Tensor, weights: Tensor) -> Tensor:
-    """Weighted mean of (B, T) values; 0 when nothing is weighted."""
+def masked_mean(values: Tensor, weights: Tensor, per_episode: bool = False) -> Tensor:
+    """Weighted mean of (B, T) values over the batch (a scalar), or over each episode ((B,));
+    0 where nothing is weighted."""
+    if per_episode:
+        return (values * weights).sum(1) / weights.sum(1).clamp(min=1.0)
     return (values * weights).sum() / weights.sum().clamp(min=1.0)
 
 
@@ -90,14 +93,21 @@ class BEAC(nn.Module):
         mode_prob = torch.sigmoid(self.mode_logit(belief)) if self.mode_head is not None else None
         return mode_prob, self.action_head(belief)
 
-    def losses(self, obs: Tensor, action: Tensor, mode: Tensor, valid: Tensor) -> dict[str, Tensor]:
+    def losses(
+        self, obs: Tensor, action: Tensor, mode: Tensor, valid: Tensor, per_episode: bool = False
+    ) -> dict[str, Tensor]:
         """The four losses of Eq. (total loss) on whole episodes, teacher-forced.
 
         Args:
             obs: (B, T, D) o_t.  action: (B, T, A) a_t.  mode: (B, T) c_t in {0, 1}.
             valid: (B, T) float, 1 on real frames, 0 on padding past an episode's end.
+            per_episode: each loss per episode, (B,), instead of over the batch (scalars).
         """
         cfg, k = self.config, self.config.k
+
+        def mean(values, weights):
+            return masked_mean(values, weights, per_episode)
+
         belief, _ = self.encode(obs, shift(action, 1))  # a_{-1} = 0
         out = {}
 
@@ -105,26 +115,26 @@ class BEAC(nn.Module):
         # (BC variants, without mode switching, imitate every step).
         action_weight = valid * mode if cfg.use_mode_switching else valid
         action_error = (self.action_head(belief) - action).pow(2).sum(-1)
-        out["action"] = masked_mean(action_error, action_weight)
+        out["action"] = mean(action_error, action_weight)
 
         # L_mode: binary cross-entropy of pi_lambda(b_t) against c_t.
         if self.mode_head is not None:
             bce = F.binary_cross_entropy_with_logits(self.mode_logit(belief), mode, reduction="none")
-            out["mode"] = masked_mean(bce, valid)
+            out["mode"] = mean(bce, valid)
 
         # L_future: ||o_{t+k} - G_eta(b_t, a_{t:t+k-1})||^2 where t+k is inside the episode.
         if self.future_decoder is not None:
             future_actions = torch.cat([shift(action, -j) for j in range(k)], dim=-1)
             pred = self.future_decoder(torch.cat([belief, future_actions], dim=-1))
             error = (pred - shift(obs, -k)).pow(2).sum(-1)
-            out["future"] = masked_mean(error, valid * shift(valid, -k))
+            out["future"] = mean(error, valid * shift(valid, -k))
 
         # L_past: ||o_{t-k} - G_nu(b_t, a_{t-k:t-1})||^2 where t-k >= 0.
         if self.past_decoder is not None:
             past_actions = torch.cat([shift(action, k - j) for j in range(k)], dim=-1)
             pred = self.past_decoder(torch.cat([belief, past_actions], dim=-1))
             error = (pred - shift(obs, k)).pow(2).sum(-1)
-            out["past"] = masked_mean(error, valid * shift(valid, k))
+            out["past"] = mean(error, valid * shift(valid, k))
 
         weights = {"action": 1.0, "mode": cfg.alpha, "future": cfg.beta, "past": cfg.gamma}
         out["total"] = sum(weights[name] * value for name, value in out.items())
@@ -186,7 +196,11 @@ class BEACPolicy(PreTrainedPolicy):
                 )
 
     # ------------------------------------------------------------------ training
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """L_total on a batch of whole episodes: a scalar, or per episode ((B,)) with
+        ``reduction="none"`` (lerobot-train's sample weighting asks for that)."""
+        if reduction not in ("mean", "none"):
+            raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
         obs, action = batch[OBS_STATE], batch[ACTION]
         self._check_sizes(obs, action)
         if obs.ndim != 3:
@@ -205,9 +219,9 @@ class BEACPolicy(PreTrainedPolicy):
             mode = batch[self.config.mode_key].float()
         else:
             mode = torch.ones_like(valid)
-        losses = self.model.losses(obs, action, mode, valid)
+        losses = self.model.losses(obs, action, mode, valid, per_episode=reduction == "none")
         return losses["total"], {
-            f"loss_{name}": value.item() for name, value in losses.items() if name != "total"
+            f"loss_{name}": value.mean().item() for name, value in losses.items() if name != "total"
         }
 
     # ------------------------------------------------------------------ inference

@@ -272,3 +272,24 @@ def test_method_configs(name, belief, switching, future, past):
         past,
     )
     assert policy.k == 10 and cfg.steps == 4000 and cfg.batch_size == 16
+
+
+def test_per_episode_losses_for_sample_weighting():
+    """forward(batch, reduction="none") gives each episode's L_total, as if it were alone."""
+    torch.manual_seed(0)
+    policy = BEACPolicy(make_config(k=3), dataset_stats=make_stats())
+    obs, action, mode, valid = random_episodes()
+    batch = {OBS_STATE: obs, ACTION: action, "observation.mode": mode, EPISODE_PAD_KEY: valid == 0}
+    per_episode, _ = policy.forward(batch, reduction="none")
+    assert per_episode.shape == (3,)
+    for b in range(3):
+        L = int(valid[b].sum())
+        alone = {
+            OBS_STATE: obs[b : b + 1, :L],
+            ACTION: action[b : b + 1, :L],
+            "observation.mode": mode[b : b + 1, :L],
+            EPISODE_PAD_KEY: torch.zeros(1, L, dtype=torch.bool),
+        }
+        torch.testing.assert_close(per_episode[b], policy.forward(alone)[0], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="reduction"):
+        policy.forward(batch, reduction="sum")
