@@ -81,6 +81,10 @@ class BEAC(nn.Module):
         belief, state = self.belief_encoder(torch.cat([obs, prev_action], dim=-1), state)
         return belief, state
 
+    def teacher_forced_belief(self, obs: Tensor, action: Tensor) -> Tensor:
+        """b_t over recorded (B, T, D) observations and (B, T, A) actions: step t reads a_{t-1}, a_{-1} = 0."""
+        return self.encode(obs, shift(action, 1))[0]
+
     def mode_logit(self, belief: Tensor) -> Tensor:
         """logit of pi_lambda(c_t = 1 | b_t), (B, T)."""
         return self.mode_head(belief).squeeze(-1)
@@ -89,7 +93,7 @@ class BEAC(nn.Module):
     def teacher_forced(self, obs: Tensor, action: Tensor) -> tuple[Tensor | None, Tensor]:
         """Predictions on recorded episodes, the belief fed the recorded a_{t-1}:
         pi_lambda(c_t = 1 | b_t) (B, T) (None without mode switching) and pi_theta(b_t) (B, T, A)."""
-        belief, _ = self.encode(obs, shift(action, 1))
+        belief = self.teacher_forced_belief(obs, action)
         mode_prob = torch.sigmoid(self.mode_logit(belief)) if self.mode_head is not None else None
         return mode_prob, self.action_head(belief)
 
@@ -108,7 +112,7 @@ class BEAC(nn.Module):
         def mean(values, weights):
             return masked_mean(values, weights, per_episode)
 
-        belief, _ = self.encode(obs, shift(action, 1))  # a_{-1} = 0
+        belief = self.teacher_forced_belief(obs, action)
         out = {}
 
         # L_action: c_t ||a_t - pi_theta(b_t)||^2; the exploration steps are not imitated

@@ -74,7 +74,7 @@ def belief_states(policy_path, episodes: list[dict]) -> list[dict]:
     from lerobot.utils.constants import ACTION, OBS_STATE
 
     from lerobot_beac import processor_beac  # noqa: F401  (registers the checkpoint's processor step)
-    from lerobot_beac.modeling_beac import BEACPolicy, shift
+    from lerobot_beac.modeling_beac import BEACPolicy
 
     policy = BEACPolicy.from_pretrained(policy_path).eval()
     if policy.model.belief_encoder is None:
@@ -86,7 +86,7 @@ def belief_states(policy_path, episodes: list[dict]) -> list[dict]:
             batch = preprocessor(
                 {OBS_STATE: torch.from_numpy(ep["state"])[None], ACTION: torch.from_numpy(ep["action"])[None]}
             )
-            belief, _ = policy.model.encode(batch[OBS_STATE], shift(batch[ACTION], 1))
+            belief = policy.model.teacher_forced_belief(batch[OBS_STATE], batch[ACTION])
             out.append({**ep, "belief": belief[0].numpy()})
     return out
 
