@@ -8,9 +8,10 @@ predicted mode is 0.
 
 Shapes: B batch, T time steps, D observation size, A action size, H belief size. Observations
 and actions are in the preprocessor's normalised space throughout.
-"""
 
-from __future__ import annotations
+No ``from __future__ import annotations`` here: LeRobot introspects ``BEACPolicy.__init__``'s
+``config`` annotation (``issubclass(cfg_cls, annotation)``), which must be the class itself.
+"""
 
 import torch
 import torch.nn.functional as F
