@@ -30,6 +30,17 @@ from lerobot_beac.exploration import SweepExplorationConfig
 logger = logging.getLogger(__name__)
 
 
+def invalid(message: str) -> ValueError:
+    """The error for a bad setting, logged as it is made.
+
+    lerobot-train's parser (draccus) replaces a ValueError raised while it builds the config by
+    "Couldn't instantiate class BEACConfig using the given arguments", so the reason would never
+    reach the terminal; logging it first shows it there, just above draccus's line.
+    """
+    logger.error("Invalid BEAC setting: %s", message)
+    return ValueError(message)
+
+
 @PreTrainedConfig.register_subclass("beac")
 @dataclass
 class BEACConfig(PreTrainedConfig):
@@ -105,22 +116,25 @@ class BEACConfig(PreTrainedConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.k < 1:
-            raise ValueError(f"k must be >= 1, got {self.k}.")
+            raise invalid(f"k must be >= 1, got {self.k}.")
         for name in ("alpha", "beta", "gamma"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}.")
+                raise invalid(f"{name} must be >= 0, got {getattr(self, name)}.")
         if not self.use_belief and (self.beta > 0 or self.gamma > 0):
-            raise ValueError(
+            raise invalid(
                 "The future/past regularisers act on the belief state: with use_belief=false set "
                 f"beta=0 and gamma=0 (got beta={self.beta}, gamma={self.gamma})."
             )
         if not 0.0 < self.mode_threshold < 1.0:
-            raise ValueError(f"mode_threshold must be in (0, 1), got {self.mode_threshold}.")
-        SweepExplorationConfig.from_dict(self.exploration)  # fails early on bad parameters
+            raise invalid(f"mode_threshold must be in (0, 1), got {self.mode_threshold}.")
+        try:
+            SweepExplorationConfig.from_dict(self.exploration)  # fails early on bad parameters
+        except ValueError as err:
+            raise invalid(str(err)) from err
         if self.exploration_table is not None and (
             len(self.exploration_table) == 0 or len({len(a) for a in self.exploration_table}) != 1
         ):
-            raise ValueError("exploration_table must be a non-empty list of actions of one size.")
+            raise invalid("exploration_table must be a non-empty list of actions of one size.")
 
     @property
     def uses_future(self) -> bool:

@@ -3,6 +3,7 @@
 import importlib.metadata
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 from lerobot.envs.configs import EnvConfig
@@ -53,3 +54,22 @@ def test_make_env_through_lerobot():
         assert vec.call("render")[0].shape[-1] == 3
     finally:
         vec.close()
+
+
+def test_lerobot_train_shows_why_a_setting_is_refused(tmp_path):
+    """draccus swallows the config's ValueError; the reason must still reach the terminal."""
+    done = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "lerobot-train"),
+            "--policy.type=beac",
+            "--policy.k=0",
+            "--dataset.repo_id=local/never_loaded",
+            f"--output_dir={tmp_path / 'train'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode != 0
+    assert "k must be >= 1, got 0" in done.stderr
+    assert not (tmp_path / "train").exists()

@@ -119,13 +119,29 @@ def test_shift():
     assert shift(x, -2)[0, :, 0].tolist() == [2, 3, 4, 0, 0]
 
 
+@pytest.mark.parametrize(
+    "settings, reason",
+    [
+        ({"k": 0}, "k must be >= 1"),
+        ({"alpha": -1.0}, "alpha must be >= 0"),
+        ({"beta": -1.0}, "beta must be >= 0"),
+        ({"gamma": -0.5}, "gamma must be >= 0"),
+        ({"use_belief": False}, "beta=0 and gamma=0"),
+        ({"mode_threshold": 1.0}, "mode_threshold must be in"),
+        ({"exploration": {"speed": 1.0}}, "Unknown exploration parameters"),
+        ({"exploration": {"num_lanes": 0}}, "num_lanes must be >= 1"),
+        ({"exploration_table": []}, "exploration_table must be a non-empty list"),
+    ],
+)
+def test_every_config_check_raises_and_logs_its_reason(settings, reason, caplog):
+    """lerobot-train's parser hides the ValueError behind "Couldn't instantiate class BEACConfig",
+    so the reason must also be logged."""
+    with pytest.raises(ValueError, match=reason):
+        BEACConfig(device="cpu", **settings)
+    assert reason in caplog.text
+
+
 def test_config_validation():
-    with pytest.raises(ValueError, match="beta=0 and gamma=0"):
-        BEACConfig(device="cpu", use_belief=False)
-    with pytest.raises(ValueError, match="k must be"):
-        BEACConfig(device="cpu", k=0)
-    with pytest.raises(ValueError, match="Unknown exploration parameters"):
-        BEACConfig(device="cpu", exploration={"speed": 1.0})
     cfg = make_config()
     cfg.input_features["observation.mode"] = PolicyFeature(type=FeatureType.STATE, shape=(1,))
     cfg.validate_features()
