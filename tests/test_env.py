@@ -149,3 +149,30 @@ def test_bad_reset_and_step_arguments(env):
     env.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(4))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_refused_and_leaves_the_state_untouched(bad):
+    """MuJoCo would accept a NaN target, warn, reset its state and go on with meaningless data."""
+    first, then = np.array([0.01, -0.02, 0.005]), np.array([-0.02, 0.01, 0.0])
+    reference = gym.make(ENV_ID)
+    reference.reset(seed=0)
+    reference.step(first)
+    expected = reference.step(then)
+    reference.close()
+
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    env.step(first)
+    data = env.unwrapped.data
+    before = [data.time, data.qpos.copy(), data.qvel.copy(), data.mocap_pos.copy(), data.mocap_quat.copy()]
+    with pytest.raises(ValueError, match=r"not finite.*\[0\.0, (nan|inf|-inf), 0\.0\]"):
+        env.step([0.0, bad, 0.0])
+    after = [data.time, data.qpos, data.qvel, data.mocap_pos, data.mocap_quat]
+    for b, a in zip(before, after, strict=True):
+        np.testing.assert_array_equal(a, b)
+    obs, reward, terminated, truncated, info = env.step(then)
+    np.testing.assert_array_equal(obs["agent_pos"], expected[0]["agent_pos"])
+    assert (reward, terminated, truncated) == expected[1:4]
+    np.testing.assert_array_equal(info["object_pos"], expected[4]["object_pos"])
+    env.close()

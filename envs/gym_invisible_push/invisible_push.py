@@ -208,9 +208,18 @@ class InvisiblePushEnv(MujocoFetchEnv, EzPickle):
         return self._observe(), self._info()
 
     def step(self, action):
+        """One control step. A malformed action is refused before it touches the simulation.
+
+        A NaN would reach MuJoCo as a NaN mocap target: MuJoCo warns, resets its state (the
+        target jumps to the origin) and the episode goes on with finite but meaningless
+        observations; an infinite component would be clipped silently to ``max_step``. Both
+        are errors of the caller, so they raise, and the env stays as it was.
+        """
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"Expected an action of shape {self.action_space.shape}, got {action.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError(f"The action is not finite: {action.tolist()}")
         action = np.clip(action, -self.max_step, self.max_step)
         self._set_action(action)
         self._mujoco_step(action)
