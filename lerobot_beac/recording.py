@@ -16,7 +16,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 
 import datasets
@@ -103,19 +103,92 @@ class RecordingInfo:
 
     @classmethod
     def load(cls, root: Path) -> RecordingInfo:
+        """Read the sidecar of the dataset at ``root``.
+
+        Raises:
+            RecordingError: the file is missing, or damaged (cut short by an editor crash or a
+                full disk, not JSON, fields missing, unknown or of the wrong type). Checked here,
+                before anything is opened for writing, so that a damaged file costs one clear
+                message rather than a traceback from deep inside a resume or a replay.
+        """
         path = Path(root) / RECORDING_INFO_PATH
-        if not path.is_file():
+        if not path.exists():
             raise RecordingError(
                 f"{path} is missing: the dataset at {root} was not recorded by beac-record, so it "
                 "cannot be resumed or replayed. Record into a new --root instead."
             )
-        return cls(**json.loads(path.read_text()))
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            raise _damaged(path, f"unreadable: {err}") from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise _damaged(path, f"not valid JSON: {err}") from None
+        problem = _sidecar_problem(data)
+        if problem:
+            raise _damaged(path, problem)
+        return cls(**data)
 
     def save(self, root: Path) -> None:
         path = Path(root) / RECORDING_INFO_PATH
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(asdict(self), indent=2))
         os.replace(tmp, path)  # atomic: an interruption never leaves a half-written file
+
+
+# What `RecordingInfo.load` accepts, field by field (JSON types: no tuples, bool is not an int).
+_SIDECAR_TYPES = {
+    "seed": int,
+    "env_id": str,
+    "env_kwargs": dict,
+    "exploration": dict,
+    "demonstrator": dict,
+    "attempts": int,
+    "episodes": list,
+    "failed_seeds": list,
+    "format": int,
+}
+
+
+_EPISODE_KEYS = ("episode_index", "seed")  # what the readers of an entry of `episodes` rely on
+
+
+def _is_a(value, kind: type) -> bool:
+    return isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+
+
+def _sidecar_problem(data) -> str | None:
+    """What is wrong with the parsed contents of a sidecar, or None if it can be used."""
+    if not isinstance(data, dict):
+        return f"not a JSON object but {type(data).__name__}"
+    required = {
+        f.name for f in fields(RecordingInfo) if f.default is MISSING and f.default_factory is MISSING
+    }
+    unknown, missing = sorted(set(data) - set(_SIDECAR_TYPES)), sorted(required - set(data))
+    if unknown or missing:
+        return "; ".join(
+            f"{what} fields {names}" for what, names in [("unknown", unknown), ("missing", missing)] if names
+        )
+    for name, kind in _SIDECAR_TYPES.items():
+        if name in data and not _is_a(data[name], kind):
+            return f"field '{name}' should be a {kind.__name__}, not {type(data[name]).__name__}"
+    for i, episode in enumerate(data.get("episodes", [])):
+        if not (isinstance(episode, dict) and all(_is_a(episode.get(k), int) for k in _EPISODE_KEYS)):
+            return f"entry {i} of 'episodes' lacks an integer 'episode_index' or 'seed'"
+    if not all(_is_a(seed, int) for seed in data.get("failed_seeds", [])):
+        return "'failed_seeds' holds a value that is not an integer"
+    return None
+
+
+def _damaged(path: Path, problem: str) -> RecordingError:
+    """The one-line error for a sidecar that exists but cannot be used, with what to do."""
+    return RecordingError(
+        f"{path} is damaged ({problem}), so the recording's settings and episode seeds cannot be read. "
+        "The dataset itself was not changed: its episodes are intact and still train as they are. "
+        "To resume or replay it, restore that file from a backup, or from the dataset's copy on the "
+        "Hugging Face Hub if it was pushed."
+    )
 
 
 @dataclass

@@ -1,6 +1,8 @@
 import hashlib
+import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,8 +17,10 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 
 from gym_invisible_push import ENV_ID, TASK_DESCRIPTION
 from lerobot_beac import recording
-from lerobot_beac.dataset import MODE_KEY, VIDEO_BACKEND, load_episodes
+from lerobot_beac.dataset import MODE_KEY, RECORDING_INFO_PATH, VIDEO_BACKEND, load_episodes
 from lerobot_beac.demonstrator import ScriptedDemonstrator, run_episode
+from lerobot_beac.replay import replay_dataset
+from lerobot_beac.scripts import observability as observability_cli
 from lerobot_beac.recording import (
     RecordingConfig,
     RecordingError,
@@ -122,6 +126,59 @@ def test_resume_of_a_dataset_not_made_by_beac_record(tmp_path):
     ds.finalize()
     with pytest.raises(RecordingError, match="not recorded by beac-record"):
         record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=2, resume=True))
+
+
+# A sidecar damaged by an editor crash or a full disk, or hand-edited into the wrong shape.
+DAMAGES = {
+    "cut short": lambda text: text[: len(text) // 3],
+    "empty": lambda text: "",
+    "not an object": lambda text: "[]",
+    "unknown field": lambda text: json.dumps({**json.loads(text), "sede": 0}),
+    "missing field": lambda text: json.dumps({k: v for k, v in json.loads(text).items() if k != "seed"}),
+    "wrong type": lambda text: json.dumps({**json.loads(text), "episodes": 6}),
+    "episode without a seed": lambda text: json.dumps(
+        {**json.loads(text), "episodes": [{"episode_index": 0}] * 6}
+    ),
+}
+
+
+def _damaged_copy(recorded_dataset, tmp_path, damage):
+    root = tmp_path / "damaged"
+    shutil.copytree(recorded_dataset[0], root)
+    sidecar = root / RECORDING_INFO_PATH
+    sidecar.write_text(DAMAGES[damage](sidecar.read_text()))
+    return root, sidecar
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+def test_a_damaged_sidecar_is_named_and_nothing_is_written(recorded_dataset, tmp_path, damage):
+    root, sidecar = _damaged_copy(recorded_dataset, tmp_path, damage)
+    before = _tree_digest(root)
+    for attempt in (
+        lambda: record_demonstrations(
+            RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=8, resume=True), progress=False
+        ),
+        lambda: replay_dataset(root, REPO_ID),
+    ):
+        with pytest.raises(RecordingError) as err:
+            attempt()
+        message = str(err.value)
+        assert str(sidecar) in message and "damaged" in message and "\n" not in message
+        assert "episodes are intact" in message
+    assert _tree_digest(root) == before
+
+
+def test_cli_a_damaged_sidecar_is_one_line_and_exit_2(recorded_dataset, tmp_path):
+    root, sidecar = _damaged_copy(recorded_dataset, tmp_path, "cut short")
+    before = _tree_digest(root)
+    done = _cli("--repo-id", REPO_ID, "--root", str(root), "--num-episodes", "8", "--resume", "--no-progress")
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr
+    errors = [line for line in done.stderr.splitlines() if line.startswith("ERROR")]
+    assert len(errors) == 1 and str(sidecar) in errors[0] and "damaged" in errors[0]
+    args = ["--root", str(root), "--repo-id", REPO_ID, "--out-dir", str(tmp_path / "obs")]
+    assert observability_cli.main(args) == 2
+    assert _tree_digest(root) == before
 
 
 def test_bad_config():
