@@ -5,8 +5,12 @@ Teacher-forced: the belief reads the recorded observations and actions. Reported
 * mode prediction accuracy (%): c_t predicted (pi_lambda >= mode_threshold) against the label,
   over all frames; only for the methods with mode switching;
 * action prediction loss: mean squared error of pi_theta(b_t) in env units (the
-  postprocessor's un-normalised actions), on the task-oriented frames (c_t = 1) for the
-  switching methods, on all frames for the BC methods, which imitate every action.
+  postprocessor's un-normalised actions, mean over the action components), taken two ways,
+  for every method alike: on the task-oriented frames (c_t = 1), where every method is asked
+  for the demonstrator's own action, so the figures compare across methods; and on all frames.
+  The paper does not say which frames its table uses. The switching methods are not trained
+  to imitate the exploration frames (their L_action is masked by c_t), so their all-frame
+  loss measures what they would do if the mode head handed those frames to pi_theta.
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ class OfflineMetrics:
     episodes: int
     frames: int
     mode_accuracy: float | None  # percent
-    action_mse: float  # env units squared, mean over action components
-    action_frames: int  # frames the action loss is taken over
+    action_mse_task: float  # env units squared, over the task-oriented frames (c_t = 1)
+    action_mse_all: float  # env units squared, over all frames
+    task_frames: int  # frames with c_t = 1
 
     def __str__(self) -> str:
         mode = (
@@ -37,8 +42,9 @@ class OfflineMetrics:
             else "no mode head"
         )
         return (
-            f"{self.episodes} episodes, {self.frames} frames: {mode}; action prediction loss "
-            f"{self.action_mse:.3e} (MSE, env units, over {self.action_frames} frames)"
+            f"{self.episodes} episodes, {self.frames} frames: {mode}; action prediction loss (MSE, env "
+            f"units) {self.action_mse_task:.3e} on the {self.task_frames} task-oriented frames, "
+            f"{self.action_mse_all:.3e} on all frames"
         )
 
     def to_dict(self) -> dict:
@@ -51,10 +57,11 @@ def offline_metrics(
     policy = BEACPolicy.from_pretrained(policy_path).eval()
     cfg = policy.config
     preprocessor, postprocessor = make_pre_post_processors(cfg, pretrained_path=str(policy_path))
-    mode_key = cfg.mode_key if cfg.use_mode_switching else None
-    table = EpisodeTable.from_dataset(repo_id, str(root), mode_key, min_length=1, k=cfg.k)
+    # The label selects the task-oriented frames for every method, the BC ones included.
+    table = EpisodeTable.from_dataset(repo_id, str(root), cfg.mode_key, min_length=1, k=cfg.k)
     correct = counted = 0
-    squared_error, action_frames = 0.0, 0
+    error_task = error_all = 0.0
+    task_frames = 0
     for start in range(0, len(table.length), batch_episodes):
         rows = slice(start, start + batch_episodes)
         T = int(table.length[rows].max())
@@ -71,16 +78,20 @@ def offline_metrics(
         )
         mode_prob, action_pred = policy.model.teacher_forced(batch[OBS_STATE], batch[ACTION])
         action_env = postprocessor(action_pred)  # un-normalised, env units
-        selected = valid & (mode > 0.5) if cfg.use_mode_switching else valid
-        squared_error += (action_env - raw_action).pow(2).mean(-1)[selected].sum().item()
-        action_frames += int(selected.sum())
+        squared_error = (action_env - raw_action).pow(2).mean(-1)  # (B, T)
+        task = valid & (mode > 0.5)
+        error_task += squared_error[task].sum().item()
+        error_all += squared_error[valid].sum().item()
+        task_frames += int(task.sum())
         if mode_prob is not None:
             correct += ((mode_prob >= cfg.mode_threshold).float() == mode)[valid].sum().item()
             counted += int(valid.sum())
+    frames = int(table.length.sum())
     return OfflineMetrics(
         episodes=len(table.length),
-        frames=int(table.length.sum()),
+        frames=frames,
         mode_accuracy=100.0 * correct / counted if counted else None,
-        action_mse=squared_error / max(action_frames, 1),
-        action_frames=action_frames,
+        action_mse_task=error_task / max(task_frames, 1),
+        action_mse_all=error_all / frames,
+        task_frames=task_frames,
     )

@@ -134,8 +134,10 @@ def test_offline_metrics(recorded_dataset, tmp_path):
     metrics = offline_metrics(tmp_path, root, REPO_ID)
     episodes = load_episodes(root, REPO_ID)
     modes = np.concatenate([e["mode"] for e in episodes])
-    assert metrics.frames == len(modes) and metrics.action_frames == int(modes.sum())
+    assert metrics.frames == len(modes) and metrics.task_frames == int(modes.sum())
     assert metrics.mode_accuracy == pytest.approx(100 * modes.mean())
     task_actions = np.concatenate([e["action"][e["mode"] > 0.5] for e in episodes])
+    all_actions = np.concatenate([e["action"] for e in episodes])
     mean = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).meta.stats[ACTION]["mean"]
-    assert metrics.action_mse == pytest.approx(((task_actions - mean) ** 2).mean(), rel=1e-4)
+    assert metrics.action_mse_task == pytest.approx(((task_actions - mean) ** 2).mean(), rel=1e-4)
+    assert metrics.action_mse_all == pytest.approx(((all_actions - mean) ** 2).mean(), rel=1e-4)
