@@ -1,0 +1,250 @@
+"""A study as data: the declarative file in `configs/studies/` and the runs it expands to.
+
+A study file is JSON::
+
+    {
+      "name": "paper",
+      "description": "...",
+      "methods": ["ours", "bc"],              # files configs/<method>.json
+      "seeds": [1, 2, 3, 4, 5],               # lerobot-train --seed
+      "dataset": {"num_demos": 100, "seed": 0, "ft_noise_std": 0.0},
+      "heldout": {"num_demos": 20, "seed": 100000},
+      "train": {"steps": 4000, "batch_size": 16, "policy": {"k": 10}},
+      "eval": {"n_episodes": 50, "batch_size": 10, "seed_start": 200000, "ft_noise_std": null},
+      "variants": [{"name": "k=3", "axis": "k", "value": 3, "train": {"policy": {"k": 3}}}],
+      "paper": {"base": {"ours": {"success": [88, 7.5], "mode_accuracy": [97.4, 2.69], "action_loss": [0.87, 0.09]}}}
+    }
+
+Runs are methods x seeds x variants (one variant, the study's own settings, when none are
+given). A variant overrides any of ``dataset``, ``train`` (and its ``policy`` fields) and
+``eval``, and may restrict ``methods``; ``axis`` and ``value`` place it on a sensitivity axis
+for the report's line plots. ``paper`` holds the paper's numbers (mean, std) per variant and
+method, for the report's side-by-side tables (``base`` is the variant of a study without any). Unknown keys are errors, so a typo cannot silently change a study.
+
+Each run has a readable id (``<variant>/<method>/seed<seed>``) and a hash of everything that
+determines its result (the resolved settings and the method file's contents): a finished run
+is one whose id and hash are in the results, so editing a study reruns exactly what changed,
+and a run whose settings another study already trained (in the same work folder) is reused.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+METHODS_DIR = REPO / "configs"
+DEFAULT_VARIANT = "base"
+
+
+class StudySpecError(ValueError):
+    """A study file that cannot be run; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """Demonstrations recorded by beac-record: attempt j uses env seed ``seed + j``."""
+
+    num_demos: int = 100
+    seed: int = 0
+    ft_noise_std: float = 0.0
+
+    @property
+    def key(self) -> str:
+        """Folder name, one per distinct dataset: runs that share settings share the recording."""
+        return f"demos{self.num_demos}_seed{self.seed}_noise{self.ft_noise_std:g}"
+
+    def record_args(self) -> list[str]:
+        return [
+            f"--num-episodes={self.num_demos}",
+            f"--seed={self.seed}",
+            f"--ft-noise-std={self.ft_noise_std:g}",
+        ]
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """lerobot-eval settings. ``ft_noise_std`` None: the sensor noise of the training data;
+    ``episode_length`` None: the env's step limit (200)."""
+
+    n_episodes: int = 50
+    batch_size: int = 10
+    seed_start: int = 200_000
+    ft_noise_std: float | None = None
+    episode_length: int | None = None
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run, fully resolved: what `runner.execute_run` needs, and nothing else."""
+
+    study: str
+    variant: str
+    method: str
+    seed: int
+    dataset: DatasetSpec
+    heldout: DatasetSpec
+    steps: int
+    batch_size: int
+    policy: dict  # --policy.<name>=<value> overrides on top of the method file
+    eval: EvalSpec
+    method_config: dict  # the contents of configs/<method>.json
+    axis: str | None = None
+    value: float | int | str | None = None
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.variant}/{self.method}/seed{self.seed}"
+
+    @property
+    def run_hash(self) -> str:
+        """Hash of the settings alone: runs of two studies (or variants) with the same settings
+        share it, and so share one training (e.g. the k ablation's k = 10 and the paper study)."""
+        fields = asdict(self)
+        for label in ("study", "variant", "axis", "value"):
+            fields.pop(label)
+        blob = json.dumps(fields, sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    @property
+    def eval_noise(self) -> float:
+        return self.dataset.ft_noise_std if self.eval.ft_noise_std is None else self.eval.ft_noise_std
+
+    def setting(self, name: str):
+        """A policy setting as trained: the override, else the method file's value."""
+        return self.policy.get(name, self.method_config.get("policy", {}).get(name))
+
+
+@dataclass
+class StudySpec:
+    name: str
+    methods: list[str]
+    seeds: list[int]
+    dataset: DatasetSpec = field(default_factory=DatasetSpec)
+    heldout: DatasetSpec = field(default_factory=lambda: DatasetSpec(num_demos=20, seed=100_000))
+    steps: int | None = None  # None: the method file's
+    batch_size: int | None = None
+    policy: dict = field(default_factory=dict)
+    eval: EvalSpec = field(default_factory=EvalSpec)
+    variants: list[dict] = field(default_factory=list)
+    paper: dict = field(default_factory=dict)
+    description: str = ""
+    source: dict = field(default_factory=dict)  # the file as read, for the output folder
+
+    @classmethod
+    def load(cls, path: str | Path) -> StudySpec:
+        path = Path(path)
+        try:
+            raw = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise StudySpecError(f"No study file at {path}.") from None
+        except json.JSONDecodeError as err:
+            raise StudySpecError(f"{path} is not valid JSON: {err}.") from None
+        return cls.from_dict(raw, where=str(path))
+
+    @classmethod
+    def from_dict(cls, raw: dict, where: str = "the study") -> StudySpec:
+        _check_keys(
+            raw,
+            {"name", "description", "methods", "seeds", "dataset", "heldout", "train", "eval", "variants", "paper"},
+            where,
+        )
+        for required in ("name", "methods", "seeds"):
+            if required not in raw:
+                raise StudySpecError(f"{where}: '{required}' is required.")
+        train = raw.get("train", {})
+        _check_keys(train, {"steps", "batch_size", "policy"}, f"{where}: train")
+        spec = cls(
+            name=raw["name"],
+            description=raw.get("description", ""),
+            methods=list(raw["methods"]),
+            seeds=[int(s) for s in raw["seeds"]],
+            dataset=_dataset(raw.get("dataset", {}), DatasetSpec(), f"{where}: dataset"),
+            heldout=_dataset(raw.get("heldout", {}), DatasetSpec(num_demos=20, seed=100_000), f"{where}: heldout"),
+            steps=train.get("steps"),
+            batch_size=train.get("batch_size"),
+            policy=dict(train.get("policy", {})),
+            eval=_eval(raw.get("eval", {}), EvalSpec(), f"{where}: eval"),
+            variants=list(raw.get("variants", [])),
+            paper=dict(raw.get("paper", {})),
+            source=copy.deepcopy(raw),
+        )
+        spec.runs(where)  # resolve everything now: errors surface before anything runs
+        return spec
+
+    def runs(self, where: str = "the study") -> list[RunSpec]:
+        if not self.methods or not self.seeds:
+            raise StudySpecError(f"{where}: 'methods' and 'seeds' must not be empty.")
+        variants = self.variants or [{"name": DEFAULT_VARIANT}]
+        runs, names = [], set()
+        for variant in variants:
+            vwhere = f"{where}: variant {variant.get('name', '?')!r}"
+            _check_keys(variant, {"name", "axis", "value", "methods", "dataset", "train", "eval"}, vwhere)
+            name = variant.get("name")
+            if not name or "/" in name or name in names:
+                raise StudySpecError(f"{vwhere}: each variant needs a unique 'name' without '/'.")
+            names.add(name)
+            train = variant.get("train", {})
+            _check_keys(train, {"steps", "batch_size", "policy"}, f"{vwhere}: train")
+            dataset = _dataset(variant.get("dataset", {}), self.dataset, f"{vwhere}: dataset")
+            heldout = DatasetSpec(self.heldout.num_demos, self.heldout.seed, dataset.ft_noise_std)
+            evaluation = _eval(variant.get("eval", {}), self.eval, f"{vwhere}: eval")
+            policy = {**self.policy, **train.get("policy", {})}
+            for method in variant.get("methods", self.methods):
+                method_config = load_method(method, vwhere)
+                steps = train.get("steps", self.steps) or method_config.get("steps")
+                batch_size = train.get("batch_size", self.batch_size) or method_config.get("batch_size")
+                for seed in self.seeds:
+                    runs.append(
+                        RunSpec(
+                            study=self.name,
+                            variant=name,
+                            method=method,
+                            seed=seed,
+                            dataset=dataset,
+                            heldout=heldout,
+                            steps=int(steps),
+                            batch_size=int(batch_size),
+                            policy=policy,
+                            eval=evaluation,
+                            method_config=method_config,
+                            axis=variant.get("axis"),
+                            value=variant.get("value"),
+                        )
+                    )
+        return runs
+
+
+def load_method(method: str, where: str) -> dict:
+    path = METHODS_DIR / f"{method}.json"
+    if not path.is_file():
+        known = sorted(p.stem for p in METHODS_DIR.glob("*.json"))
+        raise StudySpecError(f"{where}: unknown method {method!r}; the method files in configs/ are {known}.")
+    return json.loads(path.read_text())
+
+
+def _check_keys(raw: dict, allowed: set[str], where: str) -> None:
+    if not isinstance(raw, dict):
+        raise StudySpecError(f"{where}: expected a JSON object, got {type(raw).__name__}.")
+    unknown = set(raw) - allowed
+    if unknown:
+        raise StudySpecError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}.")
+
+
+def _dataset(raw: dict, base: DatasetSpec, where: str) -> DatasetSpec:
+    _check_keys(raw, set(DatasetSpec.__dataclass_fields__), where)
+    spec = DatasetSpec(**{**asdict(base), **raw})
+    if spec.num_demos < 1 or spec.ft_noise_std < 0:
+        raise StudySpecError(f"{where}: num_demos must be >= 1 and ft_noise_std >= 0, got {spec}.")
+    return spec
+
+
+def _eval(raw: dict, base: EvalSpec, where: str) -> EvalSpec:
+    _check_keys(raw, set(EvalSpec.__dataclass_fields__), where)
+    spec = EvalSpec(**{**asdict(base), **raw})
+    if spec.n_episodes < 1 or spec.batch_size < 1:
+        raise StudySpecError(f"{where}: n_episodes and batch_size must be >= 1, got {spec}.")
+    return spec

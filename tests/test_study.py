@@ -1,0 +1,166 @@
+"""beac-study: study files, results.jsonl, and the quick study through the real CLIs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from lerobot_beac.study.results import append_row, read_rows
+from lerobot_beac.study.spec import StudySpec, StudySpecError
+
+REPO = Path(__file__).resolve().parents[1]
+STUDIES = REPO / "configs" / "studies"
+BIN = Path(sys.executable).parent
+REQUIRED_FIELDS = {
+    "study", "method", "seed", "k", "num_demos", "ft_noise_std", "train_window", "steps", "pc_success",
+    "n_episodes", "eval_seed_start", "demo_seed_start", "mode_accuracy", "action_loss", "train_seconds",
+    "commands", "versions",
+}  # fmt: skip
+
+
+def spec(**changes) -> StudySpec:
+    raw = {"name": "t", "methods": ["ours", "bc"], "seeds": [1, 2], **changes}
+    return StudySpec.from_dict(raw)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in STUDIES.glob("*.json")))
+def test_every_committed_study_file_resolves(name):
+    study = StudySpec.load(STUDIES / f"{name}.json")
+    runs = study.runs()
+    assert len({r.run_id for r in runs}) == len(runs)
+
+
+def test_runs_are_methods_by_seeds_by_variants_with_overrides():
+    study = spec(
+        train={"steps": 100, "policy": {"k": 5}},
+        variants=[
+            {"name": "a"},
+            {"name": "b", "methods": ["ours"], "train": {"policy": {"k": 3}}, "dataset": {"ft_noise_std": 1.0}},
+        ],
+    )
+    runs = study.runs()
+    assert [r.run_id for r in runs] == [
+        "a/ours/seed1", "a/ours/seed2", "a/bc/seed1", "a/bc/seed2", "b/ours/seed1", "b/ours/seed2",
+    ]  # fmt: skip
+    b = runs[-1]
+    assert b.setting("k") == 3 and b.steps == 100 and b.dataset.ft_noise_std == 1.0
+    assert b.heldout.ft_noise_std == 1.0  # held-out demonstrations come from the same sensor
+    assert runs[0].setting("k") == 5 and runs[0].batch_size == 16  # the method file's batch size
+    assert b.eval_noise == 1.0  # evaluated with the sensor it was trained on, unless told otherwise
+
+
+def test_run_hash_is_the_settings_and_only_them():
+    one, other = spec().runs()[0], spec(name="other").runs()[0]
+    assert one.run_hash == other.run_hash  # another study, same settings: the same training
+    assert spec(train={"steps": 7}).runs()[0].run_hash != one.run_hash
+    assert spec(eval={"n_episodes": 3}).runs()[0].run_hash != one.run_hash
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"methods": ["nope"]}, "unknown method 'nope'"),
+        ({"trian": {}}, "unknown keys \\['trian'\\]"),
+        ({"eval": {"episodes": 3}}, "eval: unknown keys"),
+        ({"variants": [{"name": "a"}, {"name": "a"}]}, "unique 'name'"),
+        ({"seeds": []}, "must not be empty"),
+        ({"dataset": {"num_demos": 0}}, "num_demos must be >= 1"),
+    ],
+)
+def test_study_file_errors_name_the_problem(changes, message):
+    with pytest.raises(StudySpecError, match=message):
+        spec(**changes)
+
+
+def test_results_survive_a_kill_in_the_middle_of_an_append(tmp_path):
+    results = tmp_path / "results.jsonl"
+    append_row(results, {"run_id": "a", "x": 1})
+    with open(results, "a") as f:
+        f.write('{"run_id": "b", "x"')  # what a kill -9 during a write leaves
+    assert [r["run_id"] for r in read_rows(results)] == ["a"]
+    append_row(results, {"run_id": "c", "x": 3})
+    assert [r["run_id"] for r in read_rows(results)] == ["a", "c"]
+
+
+def _study(*args, timeout=600):
+    done = subprocess.run(
+        [str(BIN / "beac-study"), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done.stderr
+
+
+@pytest.mark.slow
+def test_quick_study_through_the_real_clis(tmp_path):
+    out, work = tmp_path / "quick", tmp_path / "work"
+    log = _study("run", STUDIES / "quick.json", f"--out={out}", f"--work={work}", "--no-progress",
+                 "--launcher=submitit", "--cluster=local", "--workers=2")  # fmt: skip
+    assert "2 finished now, 0 already done, 0 failed" in log
+    rows = read_rows(out / "results.jsonl")
+    assert sorted(r["method"] for r in rows) == ["bc", "ours"]
+    for row in rows:
+        assert REQUIRED_FIELDS <= set(row)
+        assert row["n_episodes"] == 2 and len(row["successes"]) == 2
+        assert row["eval_seed_start"] == 200000 and row["demo_seed_start"] == 0
+        assert set(row["commands"]) == {"record", "record_heldout", "train", "eval", "offline_metrics"}
+        assert row["commands"]["train"].startswith(str(BIN / "lerobot-train"))
+    assert next(r for r in rows if r["method"] == "bc")["mode_accuracy"] is None
+    report = (out / "report.md").read_text()
+    assert "| Ours | 1 |" in report and "| BC | 1 |" in report
+    figure = out / "figures" / "success_base.png"
+    assert figure.stat().st_size > 1000
+
+    # A second run skips what is done; the report is rebuilt byte for byte from results.jsonl.
+    before = figure.read_bytes(), report
+    log = _study("run", STUDIES / "quick.json", f"--out={out}", f"--work={work}", "--no-progress")
+    assert "0 finished now, 2 already done, 0 failed" in log
+    _study("report", out)
+    assert (figure.read_bytes(), (out / "report.md").read_text()) == before
+    assert len(read_rows(out / "results.jsonl")) == 2
+
+
+@pytest.mark.slow
+def test_a_study_killed_hard_redoes_the_unfinished_run(tmp_path):
+    study_file = tmp_path / "one.json"
+    study_file.write_text(
+        json.dumps(
+            {
+                "name": "one",
+                "methods": ["bc"],
+                "seeds": [1],
+                "dataset": {"num_demos": 3},
+                "heldout": {"num_demos": 2, "seed": 100000},
+                "train": {"steps": 1500, "batch_size": 2},
+                "eval": {"n_episodes": 1, "batch_size": 1, "episode_length": 10},
+            }
+        )
+    )
+    out, work = tmp_path / "out", tmp_path / "work"
+    cmd = [str(BIN / "beac-study"), "run", str(study_file), f"--out={out}", f"--work={work}", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and "Creating optimizer" not in "".join(
+        p.read_text() for p in work.glob("runs/*/train.log")
+    ):
+        time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)  # the study runner only: its lerobot-train must die with it
+    proc.wait()
+    time.sleep(2)
+    assert not (out / "results.jsonl").exists()
+    trainers = subprocess.run(["pgrep", "-f", f"output_dir={work}"], capture_output=True, text=True).stdout
+    assert trainers.strip() == "", "a lerobot-train outlived the killed study"
+
+    log = _study("run", study_file, f"--out={out}", f"--work={work}", "--no-progress")
+    assert "1 finished now, 0 already done, 0 failed" in log
+    (row,) = read_rows(out / "results.jsonl")
+    (run_dir,) = work.glob("runs/*")
+    assert (run_dir / "train.log").read_text().count("End of training") == 1  # one clean training
