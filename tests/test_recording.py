@@ -19,8 +19,6 @@ from gym_invisible_push import ENV_ID, TASK_DESCRIPTION
 from lerobot_beac import recording
 from lerobot_beac.dataset import MODE_KEY, RECORDING_INFO_PATH, VIDEO_BACKEND, load_episodes
 from lerobot_beac.demonstrator import ScriptedDemonstrator, run_episode
-from lerobot_beac.replay import replay_dataset
-from lerobot_beac.scripts import observability as observability_cli
 from lerobot_beac.recording import (
     RecordingConfig,
     RecordingError,
@@ -28,6 +26,8 @@ from lerobot_beac.recording import (
     RecordingInterrupted,
     record_demonstrations,
 )
+from lerobot_beac.replay import replay_dataset
+from lerobot_beac.scripts import observability as observability_cli
 
 REPO_ID = "local/invisible_push_test"  # as in conftest's recorded_dataset
 
