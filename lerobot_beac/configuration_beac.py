@@ -76,6 +76,14 @@ class BEACConfig(PreTrainedConfig):
         exploration_table: instead of the sweep, an explicit feed-forward exploration policy: a
             list of actions (each of the dataset's action size), cycled through in order.
 
+    Training windows:
+        train_window: None (the default, the paper's setting): every sampled frame brings its
+            whole episode, and the belief starts from the episode's first step. L: the L steps
+            from the sampled frame on, the LSTM starting from a zero state at the window's start
+            (as robomimic's BC-RNN trains with its ``seq_length``); memory and time per step then
+            do not grow with the episode length. The decoders' targets t + k and t - k must lie
+            inside the window, so L must exceed k when they are used.
+
     Data:
         mode_key: the dataset feature holding the mode label c_t (float 0/1, shape (1,)). It is a
             training target, never a network input.
@@ -98,6 +106,8 @@ class BEACConfig(PreTrainedConfig):
     mode_threshold: float = 0.5
     exploration: dict = field(default_factory=lambda: SweepExplorationConfig().to_dict())
     exploration_table: list[list[float]] | None = None
+    # Training windows: None = whole episodes.
+    train_window: int | None = None
     # Data.
     mode_key: str = MODE_KEY
 
@@ -135,6 +145,14 @@ class BEACConfig(PreTrainedConfig):
             len(self.exploration_table) == 0 or len({len(a) for a in self.exploration_table}) != 1
         ):
             raise invalid("exploration_table must be a non-empty list of actions of one size.")
+        if self.train_window is not None:
+            if self.train_window < 1:
+                raise invalid(f"train_window must be None (whole episodes) or >= 1, got {self.train_window}.")
+            if (self.uses_future or self.uses_past) and self.train_window <= self.k:
+                raise invalid(
+                    f"train_window ({self.train_window}) must be longer than k ({self.k}): the future and "
+                    "past decoders' targets must lie inside the window."
+                )
 
     @property
     def uses_future(self) -> bool:

@@ -96,30 +96,44 @@ class EpisodeTable:
             )
         return cls(episodes)
 
-    def windows(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Whole episodes for the sampled global frame indices (B,): padded to the longest of them."""
+    def windows(self, index: torch.Tensor, length: int | None = None) -> dict[str, torch.Tensor]:
+        """Training windows for the sampled global frame indices (B,).
+
+        ``length`` None: each frame's whole episode, padded to the longest of them. ``length`` L:
+        the L steps from the sampled frame on (robomimic's BC-RNN ``seq_length``), padded past
+        the episode's end, so that windows start anywhere in an episode and every frame is the
+        start of one. The padding mask is what the losses read, so the decoders' targets
+        t + k and t - k must lie inside the window.
+        """
         index = index.long().cpu()
         if index.max() >= len(self._episode_of) or (self._episode_of[index] < 0).any():
             raise IndexError(
                 "A sampled frame index is not in the loaded dataset: was the dataset re-recorded?"
             )
-        episode = self._episode_of[index]
-        t_max = int(self.length[episode].max())
-        steps = torch.arange(t_max)
+        episode, offset = self._episode_of[index], self._offset_of[index]
+        if length is None:
+            start, steps = torch.zeros_like(offset), torch.arange(int(self.length[episode].max()))
+        else:
+            start, steps = offset, torch.arange(length)
+        t = start[:, None] + steps[None]  # (B, T) time index in each episode
+        is_pad = t >= self.length[episode][:, None]
+        t = t.clamp(max=self.state.shape[1] - 1)  # padded frames read a valid cell, then are masked
+        rows = episode[:, None]
         return {
-            "state": self.state[episode, :t_max],
-            "action": self.action[episode, :t_max],
-            "mode": self.mode[episode, :t_max],
-            "is_pad": steps[None] >= self.length[episode][:, None],
+            "state": self.state[rows, t],
+            "action": self.action[rows, t],
+            "mode": self.mode[rows, t] * ~is_pad,
+            "is_pad": is_pad,
             "episode": episode,
-            "offset": self._offset_of[index],
+            "offset": offset,
         }
 
 
 @ProcessorStepRegistry.register(name="beac_episode_windows")
 @dataclass
 class BEACEpisodeWindowStep(ProcessorStep):
-    """Replace each sampled training frame by its whole episode (see the module docstring).
+    """Replace each sampled training frame by its whole episode (see the module docstring), or
+    by the ``window`` steps from it on.
 
     Outputs ``observation.state`` (B, T, D), ``action`` (B, T, A), the mode label (B, T) and
     ``observation.state_is_pad`` (B, T), True past each episode's end. Before replacing, it
@@ -130,6 +144,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
         repo_id, root: the training dataset (recorded in the checkpoint, for ``--resume``).
         mode_key: the mode label to carry along (None for the BC variants, which ignore it).
         min_episode_length, k: episodes must be this long for the k-step decoders (checked on load).
+        window: None for whole episodes; L for L-step windows (`BEACConfig.train_window`).
     """
 
     repo_id: str | None = None
@@ -137,6 +152,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
     mode_key: str | None = "observation.mode"
     min_episode_length: int = 1
     k: int = 10
+    window: int | None = None
 
     def __post_init__(self):
         self._table: EpisodeTable | None = None
@@ -165,7 +181,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
         if "index" not in complementary or state is None or state.ndim != 2:
             return transition  # inference, or already whole episodes
         table = self._load()
-        w = table.windows(complementary["index"])
+        w = table.windows(complementary["index"], self.window)
         loaded = table.state[w["episode"], w["offset"]]
         if not torch.allclose(loaded, state.detach().cpu().float(), atol=1e-5):
             raise ValueError(
@@ -197,6 +213,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
             "mode_key": self.mode_key,
             "min_episode_length": self.min_episode_length,
             "k": self.k,
+            "window": self.window,
         }
 
     def transform_features(
@@ -228,6 +245,7 @@ def make_beac_pre_post_processors(
         mode_key=config.mode_key if config.use_mode_switching else None,
         min_episode_length=config.min_episode_length,
         k=config.k,
+        window=config.train_window,
     )
     return make_policy_processor_pipelines(
         input_steps=[

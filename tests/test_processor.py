@@ -50,6 +50,26 @@ def test_label_and_episodes_reach_forward_intact(recorded_dataset):
     assert torch.isfinite(loss) and info["loss_mode"] > 0
 
 
+def test_train_window_gives_the_steps_from_each_sampled_frame(recorded_dataset):
+    root, _ = recorded_dataset
+    L = 16
+    dataset, policy, preprocessor, _ = _pipeline(root, train_window=L)
+    episodes = load_episodes(root, REPO_ID)
+    ep = dataset.meta.episodes[1]
+    start, end = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
+    indices = [start + 3, end - 5]  # a window inside episode 1, and one running past its end
+    batch = preprocessor(_batch(dataset, indices))
+    assert batch[OBS_STATE].shape == (2, L, 12) and batch[MODE_KEY].shape == (2, L)
+    np.testing.assert_array_equal(batch[MODE_KEY][0].numpy(), episodes[1]["mode"][3 : 3 + L])
+    np.testing.assert_array_equal(batch[MODE_KEY][1, :5].numpy(), episodes[1]["mode"][-5:])
+    assert not batch[EPISODE_PAD_KEY][0].any()
+    assert not batch[EPISODE_PAD_KEY][1, :5].any() and batch[EPISODE_PAD_KEY][1, 5:].all()
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and info["loss_future"] > 0 and info["loss_past"] > 0
+    with pytest.raises(ValueError, match="must be longer than k"):
+        BEACConfig(device="cpu", train_window=10, k=10)
+
+
 def test_through_lerobots_dataloader(recorded_dataset):
     root, _ = recorded_dataset
     dataset, policy, preprocessor, _ = _pipeline(root)
