@@ -59,6 +59,7 @@ def test_run_hash_is_the_settings_and_only_them():
     assert one.run_hash == other.run_hash  # another study, same settings: the same training
     assert spec(train={"steps": 7}).runs()[0].run_hash != one.run_hash
     assert spec(eval={"n_episodes": 3}).runs()[0].run_hash != one.run_hash
+    assert spec(train={"policy": {"k": 10}}).runs()[0].run_hash == one.run_hash  # the method file's k
 
 
 @pytest.mark.parametrize(

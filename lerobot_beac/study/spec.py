@@ -106,6 +106,9 @@ class RunSpec:
         fields = asdict(self)
         for label in ("study", "variant", "axis", "value"):
             fields.pop(label)
+        # The policy as trained: a study's override and the same value in the method file are one setting.
+        method_config = fields.pop("method_config")
+        fields["train_config"] = {**method_config, "policy": {**method_config.get("policy", {}), **fields.pop("policy")}}
         blob = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
