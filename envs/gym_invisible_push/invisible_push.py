@@ -38,6 +38,7 @@ STATE_NAMES = [
 ACTION_NAMES = ["dx", "dy", "dz"]
 
 GRIP_SITE = "robot0:grip"
+FINGER_JOINTS = ("robot0:l_gripper_finger_joint", "robot0:r_gripper_finger_joint")
 # Fixed gripper orientation, as in Fetch (MuJoCo normalises mocap quaternions): set at start-up,
 # and added to the current quaternion by every action, which keeps it.
 _GRIPPER_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
@@ -134,7 +135,14 @@ class InvisiblePushEnv(MujocoFetchEnv, EzPickle):
         self._torque_adr = self.model.sensor_adr[self.model.sensor(TORQUE_SENSOR).id]
         self._object_body = self.model.body("object0").id
         self._gripper_body = self.model.body("robot0:gripper_link").id
+        self._finger_qpos = np.array([self.model.jnt_qposadr[self.model.joint(j).id] for j in FINGER_JOINTS])
         self._ft_bias = np.zeros(6)
+        # The mocap ramp's weights and each substep's raw wrist sensor data and sensor
+        # orientation, allocated once (see `_mujoco_step`).
+        ramp = np.arange(1, self.n_substeps + 1)[:, None] / self.n_substeps
+        self._ramp_from, self._ramp_to = 1 - ramp, ramp
+        self._substep_sensordata = np.zeros((self.n_substeps, self.model.nsensordata))
+        self._substep_rot = np.zeros((self.n_substeps, 9))
 
         self._env_setup(initial_qpos=self.initial_qpos)
         self.initial_time = self.data.time
@@ -248,24 +256,60 @@ class InvisiblePushEnv(MujocoFetchEnv, EzPickle):
     def _mujoco_step(self, action):
         """Advance one control step (n_substeps physics steps), ramping the mocap linearly.
 
-        The wrist force/torque observation is the average over the substeps, as a sensor's
-        anti-aliasing filter would give at the 25 Hz control rate: short impacts register.
+        The wrist force/torque observation is the average over the substeps of the world-frame
+        reading, as a sensor's anti-aliasing filter would give at the 25 Hz control rate: short
+        impacts register.
+
+        The loop does only what must happen between physics steps: set the mocap, record the
+        raw sensor data and the sensor's orientation (into arrays allocated once). Rotating and
+        averaging follow, for all substeps at once: done substep by substep in Python, with
+        MjData's arrays fetched anew each time, they cost about a fifth of the step
+        (`benchmarks/env_speed.py --profile`). The arithmetic is unchanged (the same
+        matrix-vector products, summed in substep order), and so are the observations, to the
+        bit (`tests/test_env_identity.py`).
         """
+        model, data = self.model, self.data
+        mocap, sensordata = data.mocap_pos[0], data.sensordata  # views into MjData
+        site_rot = data.site_xmat[self._ft_site]
+        # The mocap at the end of substep k = 1..n: (1 - k/n) * start + k/n * target.
+        ramp = self._ramp_from * self._mocap_start + self._ramp_to * self._mocap_target
+        for k in range(self.n_substeps):
+            mocap[:] = ramp[k]
+            mujoco.mj_step(model, data)
+            self._substep_sensordata[k] = sensordata
+            self._substep_rot[k] = site_rot
         ft_sum = np.zeros(6)
-        for k in range(1, self.n_substeps + 1):
-            s = k / self.n_substeps
-            self.data.mocap_pos[0] = (1 - s) * self._mocap_start + s * self._mocap_target
-            mujoco.mj_step(self.model, self.data)
-            ft_sum += self._ft_world()
+        for ft in self._ft_to_world(self._substep_rot, self._substep_sensordata):
+            ft_sum += ft
         self._ft_mean = ft_sum / self.n_substeps
 
+    def _step_callback(self):
+        """Keep the gripper locked closed, as Fetch's ``block_gripper`` does.
+
+        Fetch's version looks both finger joints up by name at every step; here their
+        addresses are looked up once. The `mj_forward` stays: the observation reads the new
+        state's positions and velocities, and the next step's solver warm-starts from it.
+        """
+        self.data.qpos[self._finger_qpos] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
     # ------------------------------------------------------------------ observation
+    def _ft_to_world(self, site_rot: np.ndarray, sensordata: np.ndarray) -> np.ndarray:
+        """Force and torque on the tool, rotated from the sensor site's frame to the world's.
+
+        Takes n readings, ``site_rot`` (n, 9) (row-major `site_xmat` rows) and ``sensordata``
+        (n, nsensordata), and returns (n, 6): force, then torque. NumPy's stacked matmul makes
+        for each reading the same matrix-vector product as ``rot @ force`` alone would.
+        """
+        rot = site_rot.reshape(-1, 3, 3)
+        force = rot @ sensordata[:, self._force_adr : self._force_adr + 3, None]
+        torque = rot @ sensordata[:, self._torque_adr : self._torque_adr + 3, None]
+        return np.concatenate([force, torque], axis=1)[..., 0]
+
     def _ft_world(self) -> np.ndarray:
-        """Force and torque on the tool, rotated from the sensor site's frame to the world's."""
-        rot = self.data.site_xmat[self._ft_site].reshape(3, 3)
-        force = rot @ self.data.sensordata[self._force_adr : self._force_adr + 3]
-        torque = rot @ self.data.sensordata[self._torque_adr : self._torque_adr + 3]
-        return np.concatenate([force, torque])
+        """The current force/torque reading in the world frame (6,)."""
+        site_rot, sensordata = self.data.site_xmat[self._ft_site], self.data.sensordata
+        return self._ft_to_world(site_rot[None], sensordata[None])[0]
 
     def _observe(self) -> dict[str, np.ndarray]:
         pos = self.data.site_xpos[self._grip_site]
