@@ -120,6 +120,11 @@ def test_quick_study_through_the_real_clis(tmp_path):
     figure = out / "figures" / "success_base.png"
     assert figure.stat().st_size > 1000
 
+    # The paper's figures from the checkpoints: trajectories, mode over time, t-SNE of b_t.
+    _study("figures", out, f"--work={work}")
+    for name in ("trajectories", "mode_over_time", "tsne"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 1000
+
     # A second run skips what is done; the report is rebuilt byte for byte from results.jsonl.
     before = figure.read_bytes(), report
     log = _study("run", STUDIES / "quick.json", f"--out={out}", f"--work={work}", "--no-progress")

@@ -4,6 +4,7 @@ Examples:
     beac-study run configs/studies/paper.json --out docs/study/paper --workers 2
     beac-study run configs/studies/paper.json --out docs/study/paper --launcher submitit   # Slurm
     beac-study report docs/study/paper
+    beac-study figures docs/study/paper       # trajectories, mode over time, t-SNE, from the checkpoints
 
 `run` is resumable: run it again after an interruption and it skips the finished runs and
 redoes the unfinished ones. `report` reads only `<out>/results.jsonl` (and `<out>/study.json`).
@@ -50,6 +51,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     report = commands.add_parser("report", help="tables and figures from <out>/results.jsonl")
     report.add_argument("out", type=Path, help="the study's --out folder")
+
+    figures = commands.add_parser(
+        "figures", help="the paper's trajectory, mode and t-SNE figures from the study's checkpoints"
+    )
+    figures.add_argument("out", type=Path, help="the study's --out folder")
+    figures.add_argument("--work", type=Path, default=Path("outputs/study_work"), help="the work folder it ran with")
+    figures.add_argument("--seed", type=int, help="the training seed whose checkpoints are shown (default: the lowest)")
+    figures.add_argument("--variant", help="the variant whose checkpoints are shown (default: the first)")
     return parser
 
 
@@ -59,6 +68,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "report":
             return _report(args.out)
+        if args.command == "figures":
+            from lerobot_beac.study.figures import write_figures
+
+            try:
+                written = write_figures(args.out, args.work, args.seed, args.variant)
+            except FileNotFoundError as err:
+                logging.error("%s", err)
+                return 2
+            for path in written:
+                logging.info("Figure: %s", path)
+            return 0
         spec = StudySpec.load(args.study)
         out = args.out or Path("outputs/studies") / spec.name
         paths = StudyPaths(out=out, work=args.work)
