@@ -95,3 +95,53 @@ def offline_metrics(
         action_mse_all=error_all / frames,
         task_frames=task_frames,
     )
+
+
+@dataclass
+class DecoderErrors:
+    """Teacher-forced errors of the k-step decoders, per observation dimension, in the
+    preprocessor's normalised units (the units L_future and L_past are taken in).
+
+    ``future_mse[d]``: mean of (o_{t+k,d} - G_eta(b_t, a_{t:t+k-1})_d)^2 over the frames where
+    t + k is in the episode; ``future_r2[d]``: 1 - that / the variance of o_{t+k,d} over the same
+    frames, a scale-free figure that compares across normalisations. Likewise for the past.
+    None where the method has no such decoder.
+    """
+
+    future_mse: list[float] | None
+    future_r2: list[float] | None
+    past_mse: list[float] | None
+    past_r2: list[float] | None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def decoder_errors(
+    policy_path: str | Path, root: str | Path, repo_id: str = "local/heldout"
+) -> DecoderErrors:
+    from lerobot_beac.modeling_beac import shift
+
+    policy = BEACPolicy.from_pretrained(policy_path).eval()
+    cfg, model, k = policy.config, policy.model, policy.config.k
+    preprocessor, _ = make_pre_post_processors(cfg, pretrained_path=str(policy_path))
+    table = EpisodeTable.from_dataset(repo_id, str(root), None, min_length=1, k=k)
+    T = int(table.length.max())
+    valid = (torch.arange(T)[None] < table.length[:, None]).float()
+    batch = preprocessor({OBS_STATE: table.state, ACTION: table.action, EPISODE_PAD_KEY: valid == 0})
+    obs, action = batch[OBS_STATE], batch[ACTION]
+    out = {}
+    with torch.no_grad():
+        belief = model.teacher_forced_belief(obs, action)
+        for name, decoder, sign in [("future", model.future_decoder, -1), ("past", model.past_decoder, 1)]:
+            if decoder is None:
+                out[f"{name}_mse"] = out[f"{name}_r2"] = None
+                continue
+            steps = [shift(action, -j) for j in range(k)] if sign < 0 else [shift(action, k - j) for j in range(k)]
+            pred = decoder(torch.cat([belief, *steps], dim=-1))
+            target, mask = shift(obs, sign * k), (valid * shift(valid, sign * k)).bool()
+            error = (pred - target)[mask]  # (frames, D)
+            mse = error.pow(2).mean(0)
+            out[f"{name}_mse"] = mse.tolist()
+            out[f"{name}_r2"] = (1 - mse / target[mask].var(0, unbiased=False).clamp(min=1e-12)).tolist()
+    return DecoderErrors(**out)

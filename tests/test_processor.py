@@ -161,3 +161,26 @@ def test_offline_metrics(recorded_dataset, tmp_path):
     mean = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).meta.stats[ACTION]["mean"]
     assert metrics.action_mse_task == pytest.approx(((task_actions - mean) ** 2).mean(), rel=1e-4)
     assert metrics.action_mse_all == pytest.approx(((all_actions - mean) ** 2).mean(), rel=1e-4)
+
+
+def test_decoder_errors_add_up_to_the_decoder_losses(recorded_dataset, tmp_path):
+    """Per dimension, in normalised units: summed over the dimensions they are L_future and L_past."""
+    from lerobot_beac.offline_metrics import decoder_errors
+    from lerobot_beac.processor_beac import EpisodeTable
+
+    root, _ = recorded_dataset
+    _, policy, preprocessor, postprocessor = _pipeline(root, k=5)
+    for saved in (policy, preprocessor, postprocessor):
+        saved.save_pretrained(tmp_path)
+    errors = decoder_errors(tmp_path, root, REPO_ID)
+    assert len(errors.future_mse) == len(errors.past_r2) == 12
+
+    table = EpisodeTable.from_dataset(REPO_ID, str(root), MODE_KEY, min_length=1, k=5)
+    valid = torch.arange(table.state.shape[1])[None] < table.length[:, None]
+    batch = preprocessor(
+        {OBS_STATE: table.state, ACTION: table.action, MODE_KEY: table.mode, EPISODE_PAD_KEY: ~valid}
+    )
+    with torch.no_grad():
+        losses = policy.model.losses(batch[OBS_STATE], batch[ACTION], table.mode, valid.float())
+    assert sum(errors.future_mse) == pytest.approx(losses["future"].item(), rel=1e-4)
+    assert sum(errors.past_mse) == pytest.approx(losses["past"].item(), rel=1e-4)
