@@ -10,7 +10,7 @@ METHOD ?= ours
 TRAIN_DIR := outputs/train/$(METHOD)
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo train eval observability test lint benchmark
+.PHONY: setup demo train eval observability test lint benchmark study
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,11 @@ eval: setup
 observability: demo
 	$(BIN)/beac-observability --root=$(DATASET) --repo-id=$(REPO_ID) --out-dir=docs/figures
 
+# The paper's simulation study (Table 3): 7 methods x 5 seeds through beac-record, lerobot-train,
+# lerobot-eval and beac-offline-metrics; resumable (run again to continue). README: the others.
+study: setup
+	$(BIN)/beac-study run configs/studies/paper.json --out docs/study/paper --workers 2
+
 test: setup
 	$(BIN)/pytest
 
@@ -49,5 +54,6 @@ lint: setup
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 
 benchmark: demo
+	$(BIN)/python benchmarks/env_speed.py
 	$(BIN)/python benchmarks/record_speed.py
 	$(BIN)/python benchmarks/train_speed.py --root=$(DATASET) --repo-id=$(REPO_ID)
