@@ -16,6 +16,21 @@ LeRobot treats keys:
   and the value is used directly as the target of the binary cross-entropy L_mode.
 
 BC baselines, which ignore the label, train on the same datasets.
+
+How each episode was made travels with the frames as well. Every frame carries the env seed
+of its episode as ``beac.env_seed`` (int64, shape (1,)), and that feature's entry in
+``meta/info.json`` carries the recording settings under ``info.beac_recording`` (env id and
+kwargs, exploration and demonstrator parameters; `recording_features`). This is where LeRobot's
+dataset tools carry things: ``delete_episodes``, ``split`` and ``merge`` copy every data column
+and the ``features`` dict verbatim, but rebuild the rest of meta/ and drop any other file there,
+such as beac-record's sidecar ``meta/beac_recording.json``. With the seeds and the settings an
+episode can still be replayed exactly, and a dataset resumed, after such an edit
+(`lerobot_beac.recording.read_recording`). The name is deliberately not ``observation.*`` or
+``action``: LeRobot makes no policy feature of it (`dataset_to_policy_features`), gives it no
+history window, and lerobot-train's processors drop it before ``policy.forward``; its entry in
+``stats.json`` is computed and never used. One consequence: ``merge`` requires equal features,
+so it refuses to merge recordings made with different settings (their episodes could not be
+described by one set of settings anyway).
 """
 
 from __future__ import annotations
@@ -34,9 +49,13 @@ ROBOT_TYPE = "fetch_mocap"
 VIDEO_BACKEND = "pyav"
 
 # A sidecar file in the dataset's meta/ folder: how the demonstrations were made (env settings,
-# exploration parameters, the seed of each episode), for reproducibility, `--resume`, and the
-# replay of episodes with the oracle state (see `lerobot_beac.replay`).
+# exploration parameters, the seed of each episode, attempts and failed seeds), for
+# reproducibility, `--resume`, and the replay of episodes with the oracle state (see
+# `lerobot_beac.replay`). LeRobot's dataset tools do not carry it; the two below survive them.
 RECORDING_INFO_PATH = "meta/beac_recording.json"
+# The per-frame env seed of the frame's episode, and where its feature keeps the settings.
+SEED_KEY = "beac.env_seed"
+SETTINGS_KEY = "beac_recording"
 
 
 def load_episodes(
@@ -83,3 +102,40 @@ def invisible_push_features() -> dict[str, dict]:
         ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
         MODE_KEY: {"dtype": "float32", "shape": (1,), "names": ["mode"]},
     }
+
+
+def recording_features(settings: dict) -> dict[str, dict]:
+    """The features of a beac-record dataset: `invisible_push_features` and the env seed, whose
+    entry also keeps the recording ``settings`` (JSON-compatible), so that both survive LeRobot's
+    dataset tools."""
+    seed = {"dtype": "int64", "shape": (1,), "names": ["env_seed"], "info": {SETTINGS_KEY: settings}}
+    return {**invisible_push_features(), SEED_KEY: seed}
+
+
+def recording_settings(features: dict[str, dict]) -> dict | None:
+    """The recording settings kept with the seed feature, or None where there is no such feature
+    (a dataset not made by beac-record, or made before it kept seeds in the frames)."""
+    info = features.get(SEED_KEY, {}).get("info")
+    return info.get(SETTINGS_KEY) if isinstance(info, dict) else None
+
+
+def episode_seeds(dataset: LeRobotDataset) -> list[int] | None:
+    """The env seed of each episode, read from its frames, or None if the dataset has no seeds.
+
+    Raises:
+        ValueError: the frames of one episode carry different seeds (the column was tampered with).
+    """
+    if SEED_KEY not in dataset.features:
+        return None
+    column = dataset.hf_dataset.select_columns([SEED_KEY]).with_format("numpy")[:][SEED_KEY]
+    seeds = np.asarray(column).reshape(-1)
+    result = []
+    for ep in dataset.meta.episodes:
+        values = np.unique(seeds[int(ep["dataset_from_index"]) : int(ep["dataset_to_index"])])
+        if len(values) != 1:
+            raise ValueError(
+                f"The frames of episode {ep['episode_index']} of {dataset.root} carry the env seeds "
+                f"{values.tolist()} in '{SEED_KEY}'; an episode has one seed."
+            )
+        result.append(int(values[0]))
+    return result

@@ -6,6 +6,27 @@ successful demonstrations are saved, and the demonstrator's success rate over al
 reported. An interrupted run (Ctrl-C, SIGTERM) finalizes the episodes saved so far; running
 again with ``resume=True`` continues with the next seed until the dataset holds
 ``num_episodes`` episodes.
+
+Where the recording is described, and why twice:
+
+* ``meta/beac_recording.json`` (`RecordingInfo`), the full record: the first seed, every
+  attempt, the failed seeds, the seed, length and switch step of every episode. beac-record
+  writes it; LeRobot's dataset tools (``lerobot-edit-dataset`` delete_episodes, split, merge,
+  ...) rebuild meta/ without it.
+* the dataset itself, which those tools do carry: every frame's env seed (``beac.env_seed``) and
+  the settings kept with that feature in ``meta/info.json`` (see `lerobot_beac.dataset`).
+
+`read_recording` is the one reader (resume, replay, beac-observability). With a sidecar, the
+sidecar is used, after checking that it describes the dataset's episodes (same number, and the
+same seeds as the frames carry). Without one, a dataset whose frames carry seeds is *derived*:
+its `RecordingInfo` is rebuilt from the frames (settings, each episode's seed and length) and
+a warning says what happened. A derived dataset replays exactly. It resumes with the same
+settings check, from the seed after the largest one it holds (or ``--seed``, if that is
+larger), so no seed already in it is used again; the seeds of episodes deleted from it or held
+by other splits are not known, which the warning says. Its sidecar is not recreated: the
+original's attempt counts and failed seeds are unknown, and a dataset described by its frames
+alone stays consistent through further edits. Datasets recorded before the seed column work
+as before while they have their sidecar; without it they cannot be replayed, and say so.
 """
 
 from __future__ import annotations
@@ -22,7 +43,9 @@ from pathlib import Path
 import datasets
 import gymnasium as gym
 import numpy as np
+from lerobot.datasets.io_utils import load_info
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.utils import INFO_PATH, DatasetInfo
 from lerobot.utils.constants import ACTION, OBS_STATE
 from tqdm import tqdm
 
@@ -32,8 +55,12 @@ from lerobot_beac.dataset import (
     MODE_KEY,
     RECORDING_INFO_PATH,
     ROBOT_TYPE,
+    SEED_KEY,
     VIDEO_BACKEND,
+    episode_seeds,
     invisible_push_features,
+    recording_features,
+    recording_settings,
 )
 from lerobot_beac.demonstrator import DemonstratorConfig, ScriptedDemonstrator, run_episode
 from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
@@ -130,6 +157,31 @@ class RecordingInfo:
             raise _damaged(path, problem)
         return cls(**data)
 
+    @classmethod
+    def from_frames(cls, settings: dict, seeds: list[int], lengths: list[int]) -> RecordingInfo:
+        """The info of a derived dataset (no sidecar), rebuilt from what its frames carry.
+
+        ``seed`` is the seed after the largest one in the dataset and ``attempts`` 0, so that a
+        resume goes on with seeds the dataset does not hold; failed seeds and switch steps are
+        not known. Never saved (see the module docstring).
+        """
+        return cls(
+            seed=max(seeds) + 1,
+            env_id=settings["env_id"],
+            env_kwargs=settings["env_kwargs"],
+            exploration=settings["exploration"],
+            demonstrator=settings["demonstrator"],
+            episodes=[
+                {"episode_index": i, "seed": seed, "frames": length}
+                for i, (seed, length) in enumerate(zip(seeds, lengths, strict=True))
+            ],
+            format=settings["format"],
+        )
+
+    def settings(self) -> dict:
+        """What made every episode what it is, kept with the seed feature (`recording_features`)."""
+        return {name: getattr(self, name) for name in _SETTINGS_FIELDS}
+
     def save(self, root: Path) -> None:
         path = Path(root) / RECORDING_INFO_PATH
         tmp = path.with_suffix(".json.tmp")
@@ -149,8 +201,8 @@ _SIDECAR_TYPES = {
     "failed_seeds": list,
     "format": int,
 }
-
-
+# The part of it that made every episode what it is; kept with the seed feature as well.
+_SETTINGS_FIELDS = ("format", "env_id", "env_kwargs", "exploration", "demonstrator")
 _EPISODE_KEYS = ("episode_index", "seed")  # what the readers of an entry of `episodes` rely on
 
 
@@ -191,6 +243,130 @@ def _damaged(path: Path, problem: str) -> RecordingError:
     )
 
 
+def _settings_problem(settings) -> str | None:
+    """What is wrong with the settings kept with the seed feature, or None if they can be used."""
+    if not isinstance(settings, dict):
+        return f"not an object but {type(settings).__name__}"
+    for name in _SETTINGS_FIELDS:
+        if not _is_a(settings.get(name), _SIDECAR_TYPES[name]):
+            return f"'{name}' missing or not a {_SIDECAR_TYPES[name].__name__}"
+    return None
+
+
+def read_recording(root: Path, repo_id: str) -> tuple[RecordingInfo, bool]:
+    """How the episodes of the dataset at ``root`` were recorded, and whether that was rebuilt
+    from the dataset's frames because it has no sidecar (a derived dataset; module docstring).
+
+    Reads only, and local files only (``meta/info.json`` first, the frames only where they carry
+    seeds), so that every refusal comes before anything is opened for writing.
+
+    Raises:
+        RecordingError: no dataset there; its sidecar is damaged or describes other episodes;
+            or nothing says how its episodes were made (with what can be done instead).
+    """
+    root = Path(root)
+    if not (root / INFO_PATH).is_file():
+        raise RecordingError(f"No LeRobotDataset at {root} (it has no {INFO_PATH}).")
+    dataset_info = load_info(root)
+    has_seeds = SEED_KEY in dataset_info.features
+    if (root / RECORDING_INFO_PATH).exists():
+        info = _load_sidecar(root, has_seeds)
+        seeds = _frame_seeds(root, repo_id)[0] if has_seeds else None
+        _check_sidecar_describes(info, root, dataset_info.total_episodes, seeds)
+        return info, False
+    settings = recording_settings(dataset_info.features)
+    if settings is None:
+        raise RecordingError(_nothing_says_how(root, dataset_info))
+    problem = _settings_problem(settings)
+    if problem:
+        raise RecordingError(
+            f"The recording settings kept with '{SEED_KEY}' in {root / INFO_PATH} are damaged "
+            f"({problem}); restore that file from the dataset it was derived from."
+        )
+    seeds, lengths = _frame_seeds(root, repo_id)
+    logger.warning("%s", _derived_note(root, seeds))
+    return RecordingInfo.from_frames(settings, seeds, lengths), True
+
+
+def _frame_seeds(root: Path, repo_id: str) -> tuple[list[int], list[int]]:
+    """The env seed and the length of every episode of a dataset whose frames carry seeds."""
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
+    try:
+        seeds = episode_seeds(dataset)
+    except ValueError as err:
+        raise RecordingError(str(err)) from None
+    return seeds, [int(ep["length"]) for ep in dataset.meta.episodes]
+
+
+def _load_sidecar(root: Path, has_seeds: bool) -> RecordingInfo:
+    """`RecordingInfo.load`, saying that a damaged sidecar may be deleted where the frames carry seeds."""
+    try:
+        return RecordingInfo.load(root)
+    except RecordingError as err:
+        if not has_seeds:
+            raise
+        raise RecordingError(
+            f"{err} Or delete it: the frames also carry each episode's seed ('{SEED_KEY}'), and "
+            "without the file the dataset is read as derived from a beac-record dataset (replayable; "
+            "resumable after its largest seed)."
+        ) from None
+
+
+def _check_sidecar_describes(info: RecordingInfo, root: Path, total_episodes: int, seeds) -> None:
+    """A sidecar must list the dataset's episodes, with the seeds its frames carry (if they do)."""
+    listed = [e["seed"] for e in info.episodes]
+    if seeds is not None and seeds != listed:
+        raise RecordingError(
+            f"{root / RECORDING_INFO_PATH} does not describe the episodes of {root}: it lists the seeds "
+            f"{_short(listed)} but the frames carry {_short(seeds)}. It belongs to another version of the "
+            "dataset (copied in after a dataset tool edited it?); delete it, and the dataset is read "
+            "from the seeds in its frames."
+        )
+    if len(listed) != total_episodes:
+        raise RecordingError(
+            f"Cannot use {root}: its metadata lists {total_episodes} episodes but {RECORDING_INFO_PATH} "
+            f"lists {len(listed)} (was a recording killed without finalizing?). Record into a new --root."
+        )
+
+
+def _short(seeds: list[int], n: int = 8) -> str:
+    return str(seeds) if len(seeds) <= n else f"[{', '.join(map(str, seeds[:n]))}, ... ({len(seeds)} in all)]"
+
+
+def _derived_note(root: Path, seeds: list[int]) -> str:
+    """One line on what a dataset without its sidecar is, and what is and is not known of it."""
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    return (
+        f"{root} has no {RECORDING_INFO_PATH} but its frames carry each episode's env seed "
+        f"('{SEED_KEY}'): it was derived from a beac-record dataset by a dataset tool (LeRobot's "
+        "lerobot-edit-dataset keeps only its own files in meta/), or the file was removed. Its "
+        f"{len(seeds)} episodes replay from their seeds ({min(seeds)} to {max(seeds)}) with the recording "
+        "settings kept with that feature in meta/info.json; the source's attempts and failed seeds "
+        "are not known."
+        + (
+            f" Seeds {_short(repeated)} appear in more than one episode (merged overlapping datasets?)."
+            if repeated
+            else ""
+        )
+    )
+
+
+def _nothing_says_how(root: Path, dataset_info: DatasetInfo) -> str:
+    """Why a dataset without a sidecar or seeds cannot be replayed or resumed."""
+    if dataset_info.robot_type == ROBOT_TYPE and set(invisible_push_features()) <= set(dataset_info.features):
+        return (
+            f"{root} has beac-record's layout but neither {RECORDING_INFO_PATH} nor per-frame env seeds "
+            f"with their settings ('{SEED_KEY}'): it was probably derived by a dataset tool (such as lerobot-edit-dataset, "
+            "which drops that file) from a dataset recorded before beac-record kept the seeds in the "
+            "frames. Its episodes still train, but cannot be replayed or resumed: re-record the source "
+            "with this beac-record and edit it again, or record more episodes into a new --root."
+        )
+    return (
+        f"{root / RECORDING_INFO_PATH} is missing: the dataset at {root} was not recorded by beac-record, "
+        "so it cannot be resumed or replayed. Record into a new --root instead."
+    )
+
+
 @dataclass
 class RecordingSummary:
     root: Path
@@ -218,7 +394,8 @@ class RecordingSummary:
         )
 
 
-def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo]:
+def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo, bool]:
+    """The dataset to record into, its recording info, and whether it is derived (no sidecar)."""
     exists = cfg.root.exists() and any(cfg.root.iterdir())
     if exists and not cfg.resume:
         raise RecordingError(
@@ -228,31 +405,57 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
     if not exists:
         if cfg.resume:
             raise RecordingError(f"Nothing to resume: no dataset at {cfg.root}. Drop --resume to create one.")
-        if cfg.root.exists():
-            cfg.root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
-        dataset = LeRobotDataset.create(
-            repo_id=cfg.repo_id,
-            fps=FPS,
-            features=invisible_push_features(),
-            root=cfg.root,
-            robot_type=ROBOT_TYPE,
-            use_videos=False,
-            video_backend=VIDEO_BACKEND,
-        )
-        info = RecordingInfo(seed=cfg.seed, env_kwargs=env_kwargs)
-        info.save(cfg.root)
-        return dataset, info
+        return (*_create_dataset(cfg, env_kwargs), False)
 
-    info = RecordingInfo.load(cfg.root)
+    info, derived = read_recording(cfg.root, cfg.repo_id)
+    _check_same_settings(cfg, info, env_kwargs, derived)
+    missing = set(invisible_push_features()) - set(load_info(cfg.root).features)
+    if missing:
+        raise RecordingError(f"Cannot resume {cfg.root}: it lacks the features {sorted(missing)}.")
+    if derived:
+        info.seed = max(info.seed, cfg.seed)
+        logger.warning(
+            "Resuming the derived dataset at %s from seed %d: past its largest seed and not below --seed. "
+            "Seeds of episodes deleted from it, or held by other splits of its source, are not known "
+            "here: pass a --seed beyond them to keep such datasets apart.",
+            cfg.root,
+            info.seed,
+        )
+    dataset = LeRobotDataset.resume(repo_id=cfg.repo_id, root=cfg.root, video_backend=VIDEO_BACKEND)
+    return dataset, info, derived
+
+
+def _create_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo]:
+    if cfg.root.exists():
+        cfg.root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
+    info = RecordingInfo(seed=cfg.seed, env_kwargs=env_kwargs)
+    dataset = LeRobotDataset.create(
+        repo_id=cfg.repo_id,
+        fps=FPS,
+        features=recording_features(info.settings()),
+        root=cfg.root,
+        robot_type=ROBOT_TYPE,
+        use_videos=False,
+        video_backend=VIDEO_BACKEND,
+    )
+    info.save(cfg.root)
+    return dataset, info
+
+
+def _check_same_settings(cfg: RecordingConfig, info: RecordingInfo, env_kwargs: dict, derived: bool) -> None:
+    """A resume must make its episodes as the dataset's were made. A derived dataset has no first
+    seed to compare (its next seed follows from the seeds it holds)."""
+    pairs = [
+        ("seed", info.seed, cfg.seed),
+        ("env_id", info.env_id, ENV_ID),
+        ("env_kwargs", info.env_kwargs, env_kwargs),
+        ("exploration", info.exploration, SweepExplorationConfig().to_dict()),
+        ("demonstrator", info.demonstrator, asdict(DemonstratorConfig())),
+    ]
     mismatches = {
         name: (stored, asked)
-        for name, stored, asked in [
-            ("seed", info.seed, cfg.seed),
-            ("env_kwargs", info.env_kwargs, env_kwargs),
-            ("exploration", info.exploration, SweepExplorationConfig().to_dict()),
-            ("demonstrator", info.demonstrator, asdict(DemonstratorConfig())),
-        ]
-        if stored != asked
+        for name, stored, asked in pairs
+        if stored != asked and not (derived and name == "seed")
     }
     if mismatches:
         details = "; ".join(f"{k}: dataset has {v[0]}, this run has {v[1]}" for k, v in mismatches.items())
@@ -260,19 +463,6 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
             f"Cannot resume {cfg.root}: it was recorded with other settings ({details}). "
             "Resume with the same settings, or record into a new --root."
         )
-    dataset = LeRobotDataset.resume(repo_id=cfg.repo_id, root=cfg.root, video_backend=VIDEO_BACKEND)
-    if dataset.meta.total_episodes != len(info.episodes):
-        dataset.finalize()
-        raise RecordingError(
-            f"Cannot resume {cfg.root}: its metadata lists {dataset.meta.total_episodes} episodes but "
-            f"{RECORDING_INFO_PATH} lists {len(info.episodes)} (was a recording killed without "
-            "finalizing?). Record into a new --root."
-        )
-    missing = set(invisible_push_features()) - set(dataset.features)
-    if missing:
-        dataset.finalize()
-        raise RecordingError(f"Cannot resume {cfg.root}: it lacks the features {sorted(missing)}.")
-    return dataset, info
 
 
 class _StopRequest:
@@ -317,12 +507,13 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
             episodes saved so far have been finalized; it carries the summary.
     """
     env_kwargs = {"ft_noise_std": cfg.ft_noise_std}
-    dataset, info = _open_dataset(cfg, env_kwargs)
+    dataset, info, derived = _open_dataset(cfg, env_kwargs)
     start_episodes, start_frames = dataset.meta.total_episodes, dataset.meta.total_frames
     env = gym.make(ENV_ID, **env_kwargs)
     demonstrator = ScriptedDemonstrator(env, ExplorationPolicy(SweepExplorationConfig(**info.exploration)))
 
     stop = _StopRequest()
+    episode_columns = {}  # the episode's env seed, in datasets that keep it in every frame
 
     def add_frame(obs, action, mode):
         if stop.requested:
@@ -333,6 +524,7 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
                 ACTION: action,
                 MODE_KEY: np.array([mode], dtype=np.float32),
                 "task": TASK_DESCRIPTION,
+                **episode_columns,
             }
         )
 
@@ -353,6 +545,8 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
         with stop:
             while len(info.episodes) < cfg.num_episodes and not stop.requested:
                 seed = info.seed + info.attempts
+                if SEED_KEY in dataset.features:  # not in datasets recorded before it was
+                    episode_columns[SEED_KEY] = np.array([seed], dtype=np.int64)
                 try:
                     result = run_episode(env, demonstrator, seed=seed, on_step=add_frame)
                 except _EpisodeAborted:
@@ -382,7 +576,8 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
         if dataset.has_pending_frames():
             dataset.clear_episode_buffer()  # the interrupted episode is incomplete: drop it
         dataset.finalize()
-        info.save(cfg.root)
+        if not derived:  # a derived dataset stays described by its frames alone
+            info.save(cfg.root)
         env.close()
         if bars_were_enabled:
             datasets.enable_progress_bars()

@@ -1,10 +1,12 @@
 """Recover the hidden object trajectory of recorded demonstrations by replaying them.
 
 The dataset holds only what the policy may see. Because the env is deterministic for a given
-seed, replaying an episode's recorded actions from its recorded seed (both in the dataset's
-`meta/beac_recording.json`) reproduces it exactly, and the simulation then tells where the
-invisible object was at every frame. The replayed observations are compared with the recorded
-ones, so a replay that diverged (another MuJoCo build, say) is reported, not silently used.
+seed, replaying an episode's recorded actions from its recorded seed reproduces it exactly, and
+the simulation then tells where the invisible object was at every frame. The seeds and the env
+settings come from `read_recording`: the dataset's `meta/beac_recording.json`, or, in a dataset
+derived by LeRobot's dataset tools (which drop that file), the seed every frame carries and the
+settings kept with its feature. The replayed observations are compared with the recorded ones,
+so a replay that diverged (another MuJoCo build, say) is reported, not silently used.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from lerobot_beac.dataset import load_episodes
-from lerobot_beac.recording import RecordingInfo
+from lerobot_beac.recording import read_recording
 
 # Observations are stored as float32; a faithful replay matches them to float32 rounding.
 REPLAY_TOLERANCE = 1e-4
@@ -27,13 +29,14 @@ class ReplayDivergedError(RuntimeError):
 
 def replay_dataset(root: str | Path, repo_id: str = "local/invisible_push") -> list[dict[str, np.ndarray]]:
     """Per episode: the recorded ``state``, ``action``, ``mode`` plus the replayed
-    ``object_xy`` (T, 2), the object's position when o_t was observed, and the ``seed``."""
-    info = RecordingInfo.load(Path(root))
+    ``object_xy`` (T, 2), the object's position when o_t was observed, and the ``seed``.
+
+    Raises:
+        RecordingError: nothing says how the episodes were made, or what does is damaged.
+        ReplayDivergedError: a replay does not reproduce its recorded observations.
+    """
+    info, _ = read_recording(Path(root), repo_id)  # it checks that info.episodes are the dataset's
     episodes = load_episodes(root, repo_id)
-    if len(episodes) != len(info.episodes):
-        raise ReplayDivergedError(
-            f"{root} holds {len(episodes)} episodes but its recording info lists {len(info.episodes)}."
-        )
     env = gym.make(info.env_id, **info.env_kwargs)
     try:
         for episode, meta in zip(episodes, info.episodes, strict=True):
