@@ -190,10 +190,11 @@ def record_dataset(spec: DatasetSpec, paths: StudyPaths, threads: int) -> Path:
     return root
 
 
-def used_seeds(root: Path) -> set[int]:
-    from lerobot_beac.recording import RecordingInfo
+def used_seeds(spec: DatasetSpec, paths: StudyPaths) -> set[int]:
+    """Every env seed a recording used: its episodes' and its failed attempts'."""
+    from lerobot_beac.recording import read_recording
 
-    info = RecordingInfo.load(root)
+    info, _ = read_recording(paths.dataset(spec), f"local/{spec.key}")
     return {ep["seed"] for ep in info.episodes} | set(info.failed_seeds)
 
 
@@ -202,8 +203,8 @@ def check_eval_seeds(run: RunSpec, paths: StudyPaths) -> None:
     evaluated = set(range(run.eval.seed_start, run.eval.seed_start + run.eval.n_episodes))
     default = set(range(LEROBOT_EVAL_DEFAULT_SEED, LEROBOT_EVAL_DEFAULT_SEED + run.eval.n_episodes))
     for what, seeds in [
-        ("the training demonstrations", used_seeds(paths.dataset(run.dataset))),
-        ("the held-out demonstrations", used_seeds(paths.dataset(run.heldout))),
+        ("the training demonstrations", used_seeds(run.dataset, paths)),
+        ("the held-out demonstrations", used_seeds(run.heldout, paths)),
         ("lerobot-eval's default seeds", default),
     ]:
         shared = evaluated & seeds
