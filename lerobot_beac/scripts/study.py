@@ -45,6 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --launcher=submitit: 'slurm', 'local' or 'debug' (default: Slurm if available, else local)",
     )
     run.add_argument("--timeout-min", type=int, default=120, help="with --launcher=submitit: per-run time limit")
+    run.add_argument(
+        "--async-envs",
+        action="store_true",
+        help="lerobot-eval with one process per env (~1.1 GB each; for machines with many cores and memory)",
+    )
     run.add_argument("--dry-run", action="store_true", help="print what would run, and run nothing")
     run.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     run.add_argument("--no-progress", action="store_true")
@@ -93,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             cluster=args.cluster,
             timeout_min=args.timeout_min,
             progress=not args.no_progress,
+            async_envs=args.async_envs,
         )
     except (StudySpecError, StudyError) as err:
         logging.error("%s", err)

@@ -148,7 +148,14 @@ def train_command(run: RunSpec, data: Path, run_dir: Path) -> list[str]:
     ]
 
 
-def eval_command(run: RunSpec, run_dir: Path) -> list[str]:
+def eval_command(run: RunSpec, run_dir: Path, async_envs: bool = False) -> list[str]:
+    """lerobot-eval on the run's held-out env seeds.
+
+    Vectorised envs step in the evaluating process unless ``async_envs``: LeRobot's async envs
+    start one process per env, each importing torch and LeRobot (~1.1 GB resident), so two
+    workers evaluating 10 envs each would take most of a 24 GB machine, and on a few cores they
+    gain little. The episodes and their results are the same either way (seeded envs).
+    """
     return [
         str(BIN / "lerobot-eval"),
         f"--policy.path={run_dir / CHECKPOINT}",
@@ -156,6 +163,7 @@ def eval_command(run: RunSpec, run_dir: Path) -> list[str]:
         f"--env.ft_noise_std={run.eval_noise:g}",
         f"--eval.n_episodes={run.eval.n_episodes}",
         f"--eval.batch_size={run.eval.batch_size}",
+        f"--eval.use_async_envs={cli_value(async_envs)}",
         f"--seed={run.eval.seed_start}",
         f"--output_dir={run_dir / 'eval'}",
         *([f"--env.episode_length={run.eval.episode_length}"] if run.eval.episode_length else []),
@@ -216,7 +224,7 @@ def check_eval_seeds(run: RunSpec, paths: StudyPaths) -> None:
 
 
 # ---------------------------------------------------------------------------- one run
-def execute_run(run: RunSpec, paths: StudyPaths, threads: int) -> dict:
+def execute_run(run: RunSpec, paths: StudyPaths, threads: int, async_envs: bool = False) -> dict:
     """Train, evaluate and measure one run from scratch; returns (and saves) its result row.
 
     Raises:
@@ -234,7 +242,7 @@ def execute_run(run: RunSpec, paths: StudyPaths, threads: int) -> dict:
     seconds = {}
     for step, cmd in [
         ("train", train_command(run, data, run_dir)),
-        ("eval", eval_command(run, run_dir)),
+        ("eval", eval_command(run, run_dir, async_envs)),
         ("offline_metrics", metrics_command(run, heldout, run_dir)),
     ]:
         commands[step] = shlex.join(cmd)
@@ -353,6 +361,7 @@ def run_study(
     cluster: str | None = None,
     timeout_min: int = 120,
     progress: bool = True,
+    async_envs: bool = False,
 ) -> StudySummary:
     if workers < 1:
         raise StudyError(f"--workers must be >= 1, got {workers}.")
@@ -366,12 +375,12 @@ def run_study(
     except BlockingIOError:
         raise StudyError(f"Another beac-study is running on {paths.work}; wait for it or stop it.") from None
     try:
-        return _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress)
+        return _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, async_envs)
     finally:
         lock.close()
 
 
-def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress) -> StudySummary:
+def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, async_envs) -> StudySummary:
     t0 = time.perf_counter()
     (paths.out / "study.json").write_text(json.dumps(spec.source, indent=2) + "\n")
     todo, already = pending_runs(spec, paths)
@@ -394,7 +403,7 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress) -
     finished = failed = 0
     bar = tqdm(total=total, initial=already + len(collected), desc=f"Study {spec.name}", unit="run", disable=not progress)
     try:
-        for run, outcome in _launch(todo, paths, workers, threads, launcher, cluster, timeout_min):
+        for run, outcome in _launch(todo, paths, workers, threads, launcher, cluster, timeout_min, async_envs):
             if isinstance(outcome, dict):
                 append_row(paths.results, outcome)
                 finished += 1
@@ -421,13 +430,15 @@ def failure_row(run: RunSpec, error: BaseException) -> dict:
     return row
 
 
-def _launch(todo, paths, workers, threads, launcher, cluster, timeout_min):
+def _launch(todo, paths, workers, threads, launcher, cluster, timeout_min, async_envs):
     """Yield (run, result row or the exception) as runs finish, ``workers`` at a time."""
     if launcher == "submitit":
-        yield from _launch_submitit(todo, paths, workers, threads, cluster, timeout_min)
+        yield from _launch_submitit(todo, paths, workers, threads, cluster, timeout_min, async_envs)
         return
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures: dict[Future, RunSpec] = {pool.submit(execute_run, run, paths, threads): run for run in todo}
+        futures: dict[Future, RunSpec] = {
+            pool.submit(execute_run, run, paths, threads, async_envs): run for run in todo
+        }
         pending = set(futures)
         try:
             while pending:
@@ -440,7 +451,7 @@ def _launch(todo, paths, workers, threads, launcher, cluster, timeout_min):
                 future.cancel()
 
 
-def _launch_submitit(todo, paths, workers, threads, cluster, timeout_min):
+def _launch_submitit(todo, paths, workers, threads, cluster, timeout_min, async_envs):
     """Each run a submitit job: one Slurm job array (``workers`` at a time) on a cluster; on the
     local executor, a sliding window of ``workers`` jobs."""
     import submitit
@@ -451,14 +462,14 @@ def _launch_submitit(todo, paths, workers, threads, cluster, timeout_min):
     )
     if executor.cluster == "slurm":
         with executor.batch():
-            jobs = [executor.submit(execute_run, run, paths, threads) for run in todo]
+            jobs = [executor.submit(execute_run, run, paths, threads, async_envs) for run in todo]
         queue, running = [], dict(zip(jobs, todo, strict=True))
     else:
         queue, running = list(todo), {}
     while queue or running:
         while queue and len(running) < workers:
             run = queue.pop(0)
-            running[executor.submit(execute_run, run, paths, threads)] = run
+            running[executor.submit(execute_run, run, paths, threads, async_envs)] = run
         for job in [job for job in running if job.done()]:
             run = running.pop(job)
             yield run, _job_outcome(job)
