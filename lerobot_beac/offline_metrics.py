@@ -137,7 +137,11 @@ def decoder_errors(
             if decoder is None:
                 out[f"{name}_mse"] = out[f"{name}_r2"] = None
                 continue
-            steps = [shift(action, -j) for j in range(k)] if sign < 0 else [shift(action, k - j) for j in range(k)]
+            steps = (
+                [shift(action, -j) for j in range(k)]
+                if sign < 0
+                else [shift(action, k - j) for j in range(k)]
+            )
             pred = decoder(torch.cat([belief, *steps], dim=-1))
             target, mask = shift(obs, sign * k), (valid * shift(valid, sign * k)).bool()
             error = (pred - target)[mask]  # (frames, D)

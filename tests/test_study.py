@@ -1,6 +1,5 @@
 """beac-study: study files, results.jsonl, and the quick study through the real CLIs."""
 
-import json
 import os
 import signal
 import subprocess
@@ -40,7 +39,12 @@ def test_runs_are_methods_by_seeds_by_variants_with_overrides():
         train={"steps": 100, "policy": {"k": 5}},
         variants=[
             {"name": "a"},
-            {"name": "b", "methods": ["ours"], "train": {"policy": {"k": 3}}, "dataset": {"ft_noise_std": 1.0}},
+            {
+                "name": "b",
+                "methods": ["ours"],
+                "train": {"policy": {"k": 3}},
+                "dataset": {"ft_noise_std": 1.0},
+            },
         ],
     )
     runs = study.runs()
@@ -100,21 +104,46 @@ def _study(*args, timeout=600):
     return done.stderr
 
 
+def _wait_for(predicate, timeout=300):
+    deadline = time.time() + timeout
+    while time.time() < deadline and not predicate():
+        time.sleep(0.5)
+
+
 @pytest.mark.slow
 def test_quick_study_through_the_real_clis(tmp_path):
+    """The quick study end to end: killed hard in its first training, resumed through submitit's
+    local executor, reported, figured, and skipped when run again."""
     out, work = tmp_path / "quick", tmp_path / "work"
-    log = _study("run", STUDIES / "quick.json", f"--out={out}", f"--work={work}", "--no-progress",
-                 "--launcher=submitit", "--cluster=local", "--workers=2")  # fmt: skip
+    args = ["run", STUDIES / "quick.json", f"--out={out}", f"--work={work}", "--no-progress"]
+
+    # kill -9 the study in its first lerobot-train: its subprocesses die with it, nothing counts.
+    proc = subprocess.Popen(
+        [str(BIN / "beac-study"), *map(str, args)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
+    _wait_for(lambda: "Creating optimizer" in "".join(p.read_text() for p in work.glob("runs/*/train.log")))
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    _wait_for(lambda: not _trainers(work), timeout=10)
+    assert not _trainers(work), "a lerobot-train outlived the killed study"
+    assert not (out / "results.jsonl").exists()
+
+    log = _study(*args, "--launcher=submitit", "--cluster=local", "--workers=2")
     assert "2 finished now, 0 already done, 0 failed" in log
     rows = read_rows(out / "results.jsonl")
     assert sorted(r["method"] for r in rows) == ["bc", "ours"]
     for row in rows:
-        assert REQUIRED_FIELDS <= set(row)
+        assert set(row) >= REQUIRED_FIELDS
         assert row["n_episodes"] == 2 and len(row["successes"]) == 2
         assert row["eval_seed_start"] == 200000 and row["demo_seed_start"] == 0
         assert set(row["commands"]) == {"record", "record_heldout", "train", "eval", "offline_metrics"}
         assert row["commands"]["train"].startswith(str(BIN / "lerobot-train"))
     assert next(r for r in rows if r["method"] == "bc")["mode_accuracy"] is None
+    for run_dir in work.glob("runs/*"):  # the killed run was redone from scratch: one clean training
+        assert (run_dir / "train.log").read_text().count("End of training") == 1
     report = (out / "report.md").read_text()
     assert "| Ours | 1 |" in report and "| BC | 1 |" in report
     figure = out / "figures" / "success_base.png"
@@ -127,46 +156,14 @@ def test_quick_study_through_the_real_clis(tmp_path):
 
     # A second run skips what is done; the report is rebuilt byte for byte from results.jsonl.
     before = figure.read_bytes(), report
-    log = _study("run", STUDIES / "quick.json", f"--out={out}", f"--work={work}", "--no-progress")
+    log = _study(*args)
     assert "0 finished now, 2 already done, 0 failed" in log
     _study("report", out)
     assert (figure.read_bytes(), (out / "report.md").read_text()) == before
     assert len(read_rows(out / "results.jsonl")) == 2
 
 
-@pytest.mark.slow
-def test_a_study_killed_hard_redoes_the_unfinished_run(tmp_path):
-    study_file = tmp_path / "one.json"
-    study_file.write_text(
-        json.dumps(
-            {
-                "name": "one",
-                "methods": ["bc"],
-                "seeds": [1],
-                "dataset": {"num_demos": 3},
-                "heldout": {"num_demos": 2, "seed": 100000},
-                "train": {"steps": 1500, "batch_size": 2},
-                "eval": {"n_episodes": 1, "batch_size": 1, "episode_length": 10},
-            }
-        )
-    )
-    out, work = tmp_path / "out", tmp_path / "work"
-    cmd = [str(BIN / "beac-study"), "run", str(study_file), f"--out={out}", f"--work={work}", "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and "Creating optimizer" not in "".join(
-        p.read_text() for p in work.glob("runs/*/train.log")
-    ):
-        time.sleep(0.5)
-    os.kill(proc.pid, signal.SIGKILL)  # the study runner only: its lerobot-train must die with it
-    proc.wait()
-    time.sleep(2)
-    assert not (out / "results.jsonl").exists()
-    trainers = subprocess.run(["pgrep", "-f", f"output_dir={work}"], capture_output=True, text=True).stdout
-    assert trainers.strip() == "", "a lerobot-train outlived the killed study"
-
-    log = _study("run", study_file, f"--out={out}", f"--work={work}", "--no-progress")
-    assert "1 finished now, 0 already done, 0 failed" in log
-    (row,) = read_rows(out / "results.jsonl")
-    (run_dir,) = work.glob("runs/*")
-    assert (run_dir / "train.log").read_text().count("End of training") == 1  # one clean training
+def _trainers(work: Path) -> str:
+    return subprocess.run(
+        ["pgrep", "-f", f"output_dir={work}"], capture_output=True, text=True
+    ).stdout.strip()

@@ -44,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="with --launcher=submitit: 'slurm', 'local' or 'debug' (default: Slurm if available, else local)",
     )
-    run.add_argument("--timeout-min", type=int, default=120, help="with --launcher=submitit: per-run time limit")
+    run.add_argument(
+        "--timeout-min", type=int, default=120, help="with --launcher=submitit: per-run time limit"
+    )
     run.add_argument(
         "--async-envs",
         action="store_true",
@@ -61,8 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
         "figures", help="the paper's trajectory, mode and t-SNE figures from the study's checkpoints"
     )
     figures.add_argument("out", type=Path, help="the study's --out folder")
-    figures.add_argument("--work", type=Path, default=Path("outputs/study_work"), help="the work folder it ran with")
-    figures.add_argument("--seed", type=int, help="the training seed whose checkpoints are shown (default: the lowest)")
+    figures.add_argument(
+        "--work", type=Path, default=Path("outputs/study_work"), help="the work folder it ran with"
+    )
+    figures.add_argument(
+        "--seed", type=int, help="the training seed whose checkpoints are shown (default: the lowest)"
+    )
     figures.add_argument("--variant", help="the variant whose checkpoints are shown (default: the first)")
     return parser
 

@@ -29,7 +29,15 @@ TSNE_METHODS = ("ours", "bc_w_switch")
 
 
 def checkpoint(work: Path, row: dict) -> Path:
-    return Path(work) / "runs" / f"{row['method']}-seed{row['seed']}-{row['run_hash']}" / "train" / "checkpoints" / "last" / "pretrained_model"
+    return (
+        Path(work)
+        / "runs"
+        / f"{row['method']}-seed{row['seed']}-{row['run_hash']}"
+        / "train"
+        / "checkpoints"
+        / "last"
+        / "pretrained_model"
+    )
 
 
 def load_policy(path: Path):
@@ -114,7 +122,9 @@ def plot_trajectories(panels: list[tuple[str, dict]], path: Path) -> None:
         ax.tick_params(labelsize=6)
     for ax in list(axes.flat)[len(panels) :]:
         ax.axis("off")
-    fig.suptitle(f"Object start {TRAJECTORY_OBJECT_XY}: end effector (time: blue to green), object (black)", fontsize=8)
+    fig.suptitle(
+        f"Object start {TRAJECTORY_OBJECT_XY}: end effector (time: blue to green), object (black)", fontsize=8
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120, metadata={"Software": None})
     plt.close(fig)
@@ -137,9 +147,15 @@ def teacher_forced(path: Path, episodes: list[dict]) -> list[dict]:
     out = []
     with torch.no_grad():
         for ep in episodes:
-            batch = pre({OBS_STATE: torch.from_numpy(ep["state"])[None], ACTION: torch.from_numpy(ep["action"])[None]})
+            batch = pre(
+                {OBS_STATE: torch.from_numpy(ep["state"])[None], ACTION: torch.from_numpy(ep["action"])[None]}
+            )
             belief = policy.model.teacher_forced_belief(batch[OBS_STATE], batch[ACTION])[0]
-            prob = torch.sigmoid(policy.model.mode_logit(belief)).numpy() if policy.model.mode_head is not None else None
+            prob = (
+                torch.sigmoid(policy.model.mode_logit(belief)).numpy()
+                if policy.model.mode_head is not None
+                else None
+            )
             out.append({"belief": belief.numpy(), "mode_prob": prob})
     return out
 
@@ -154,14 +170,23 @@ def exploration_labels(mode: np.ndarray) -> np.ndarray:
     return np.where(mode > 0.5, 2, labels)
 
 
-def plot_mode_over_time(series: list[tuple[str, list[dict]]], episodes: list[dict], path: Path, n: int = 3) -> None:
+def plot_mode_over_time(
+    series: list[tuple[str, list[dict]]], episodes: list[dict], path: Path, n: int = 3
+) -> None:
     plt = _figure()
     n = min(n, len(episodes))
     fig, axes = plt.subplots(len(series), n, figsize=(3.2 * n, 1.8 * len(series)), squeeze=False, sharey=True)
     for row, (title, predictions) in enumerate(series):
         for col in range(n):
             ax = axes[row][col]
-            ax.step(range(len(episodes[col]["mode"])), episodes[col]["mode"], where="post", color="k", lw=1.2, label="demonstrated c_t")
+            ax.step(
+                range(len(episodes[col]["mode"])),
+                episodes[col]["mode"],
+                where="post",
+                color="k",
+                lw=1.2,
+                label="demonstrated c_t",
+            )
             ax.plot(predictions[col]["mode_prob"], color="tab:orange", lw=1.2, label="predicted P(c_t = 1)")
             ax.set_ylim(-0.05, 1.05)
             ax.tick_params(labelsize=6)
@@ -205,23 +230,35 @@ def write_figures(out: Path, work: Path, seed: int | None = None, variant: str |
     chosen = {r["method"]: r for r in rows if r["variant"] == variant and r["seed"] == seed}
     missing = [m for m, r in chosen.items() if not checkpoint(work, r).is_dir()]
     if missing:
-        raise FileNotFoundError(f"No checkpoints in {work} for {missing}: pass the --work the study ran with.")
+        raise FileNotFoundError(
+            f"No checkpoints in {work} for {missing}: pass the --work the study ran with."
+        )
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
     written = []
 
     panels = [("Demo", rollout_demonstrator(TRAJECTORY_OBJECT_XY))]
-    panels += [(method_name(m), rollout_policy(checkpoint(work, r), TRAJECTORY_OBJECT_XY)) for m, r in chosen.items()]
+    panels += [
+        (method_name(m), rollout_policy(checkpoint(work, r), TRAJECTORY_OBJECT_XY)) for m, r in chosen.items()
+    ]
     written.append(figures / "trajectories.png")
     plot_trajectories(panels, written[-1])
 
     episodes = heldout_episodes(work, next(iter(chosen.values())))
-    predictions = {m: teacher_forced(checkpoint(work, r), episodes) for m, r in chosen.items() if m in MODE_METHODS + TSNE_METHODS}
+    predictions = {
+        m: teacher_forced(checkpoint(work, r), episodes)
+        for m, r in chosen.items()
+        if m in MODE_METHODS + TSNE_METHODS
+    }
     mode_series = [(method_name(m), predictions[m]) for m in MODE_METHODS if m in predictions]
     if mode_series:
         written.append(figures / "mode_over_time.png")
         plot_mode_over_time(mode_series, episodes, written[-1])
-    tsne_series = [(method_name(m), np.concatenate([p["belief"] for p in predictions[m]])) for m in TSNE_METHODS if m in predictions]
+    tsne_series = [
+        (method_name(m), np.concatenate([p["belief"] for p in predictions[m]]))
+        for m in TSNE_METHODS
+        if m in predictions
+    ]
     if tsne_series:
         labels = np.concatenate([exploration_labels(ep["mode"]) for ep in episodes])
         written.append(figures / "tsne.png")

@@ -72,7 +72,9 @@ def load(out: Path) -> tuple[dict, list[dict]]:
     results = out / "results.jsonl"
     rows = read_rows(results)
     if not rows:
-        raise ReportError(f"No finished runs in {results}: run `beac-study run <study file> --out {out}` first.")
+        raise ReportError(
+            f"No finished runs in {results}: run `beac-study run <study file> --out {out}` first."
+        )
     study_file = out / "study.json"
     study = json.loads(study_file.read_text()) if study_file.is_file() else {}
     latest = list(latest_by_run(rows).values())
@@ -84,7 +86,9 @@ def load(out: Path) -> tuple[dict, list[dict]]:
     wanted = set(variants) if study else None
     latest = [r for r in latest if wanted is None or r["variant"] in wanted]
     order = {v: i for i, v in enumerate(variants)}
-    latest.sort(key=lambda r: (order.get(r["variant"], 99), methods.get(r["method"], 99), r["method"], r["seed"]))
+    latest.sort(
+        key=lambda r: (order.get(r["variant"], 99), methods.get(r["method"], 99), r["method"], r["seed"])
+    )
     return study, latest
 
 
@@ -117,7 +121,11 @@ def method_table(rows: list[dict], paper: dict) -> list[str]:
         ]
         if with_paper:
             ref = paper.get(method, {})
-            cells += [_paper(ref.get("success"), 0), _paper(ref.get("mode_accuracy"), 2), _paper(ref.get("action_loss"), 2)]
+            cells += [
+                _paper(ref.get("success"), 0),
+                _paper(ref.get("mode_accuracy"), 2),
+                _paper(ref.get("action_loss"), 2),
+            ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 

@@ -36,7 +36,9 @@ def read_rows(path: Path) -> list[dict]:
     rows = []
     for number, line in enumerate(path.read_text().splitlines(keepends=True), start=1):
         if not line.endswith("\n"):
-            logger.warning("%s: ignoring the unfinished last line %d (a run killed while writing).", path, number)
+            logger.warning(
+                "%s: ignoring the unfinished last line %d (a run killed while writing).", path, number
+            )
             break
         try:
             rows.append(json.loads(line))

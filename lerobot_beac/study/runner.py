@@ -323,7 +323,13 @@ def collected_result(run: RunSpec, paths: StudyPaths) -> dict | None:
 
 
 def _labels(run: RunSpec) -> dict:
-    return {"study": run.study, "variant": run.variant, "axis": run.axis, "value": run.value, "run_id": run.run_id}
+    return {
+        "study": run.study,
+        "variant": run.variant,
+        "axis": run.axis,
+        "value": run.value,
+        "run_id": run.run_id,
+    }
 
 
 # ---------------------------------------------------------------------------- the study
@@ -369,15 +375,14 @@ def run_study(
         raise StudyError(f"--launcher must be 'local' or 'submitit', got {launcher!r}.")
     paths.out.mkdir(parents=True, exist_ok=True)
     paths.work.mkdir(parents=True, exist_ok=True)
-    lock = open(paths.work / ".study.lock", "w")
-    try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        raise StudyError(f"Another beac-study is running on {paths.work}; wait for it or stop it.") from None
-    try:
+    with open(paths.work / ".study.lock", "w") as lock:  # one study at a time per work folder
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise StudyError(
+                f"Another beac-study is running on {paths.work}; wait for it or stop it."
+            ) from None
         return _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, async_envs)
-    finally:
-        lock.close()
 
 
 def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, async_envs) -> StudySummary:
@@ -401,9 +406,17 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, a
         check_eval_seeds(run, paths)
 
     finished = failed = 0
-    bar = tqdm(total=total, initial=already + len(collected), desc=f"Study {spec.name}", unit="run", disable=not progress)
+    bar = tqdm(
+        total=total,
+        initial=already + len(collected),
+        desc=f"Study {spec.name}",
+        unit="run",
+        disable=not progress,
+    )
     try:
-        for run, outcome in _launch(todo, paths, workers, threads, launcher, cluster, timeout_min, async_envs):
+        for run, outcome in _launch(
+            todo, paths, workers, threads, launcher, cluster, timeout_min, async_envs
+        ):
             if isinstance(outcome, dict):
                 append_row(paths.results, outcome)
                 finished += 1
@@ -415,7 +428,9 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, a
             bar.update(1)
     finally:
         bar.close()
-    return StudySummary(spec.name, total, already + len(collected), finished, failed, time.perf_counter() - t0, paths)
+    return StudySummary(
+        spec.name, total, already + len(collected), finished, failed, time.perf_counter() - t0, paths
+    )
 
 
 def failure_row(run: RunSpec, error: BaseException) -> dict:
@@ -492,4 +507,3 @@ def describe(spec: StudySpec, paths: StudyPaths) -> str:
         f"Study {spec.name!r}: {len(spec.runs())} runs ({already} done, {len(todo)} to run), "
         f"{len(datasets)} datasets; out {paths.out}, work {paths.work}"
     )
-

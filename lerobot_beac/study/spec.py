@@ -108,7 +108,10 @@ class RunSpec:
             fields.pop(label)
         # The policy as trained: a study's override and the same value in the method file are one setting.
         method_config = fields.pop("method_config")
-        fields["train_config"] = {**method_config, "policy": {**method_config.get("policy", {}), **fields.pop("policy")}}
+        fields["train_config"] = {
+            **method_config,
+            "policy": {**method_config.get("policy", {}), **fields.pop("policy")},
+        }
         blob = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -152,7 +155,18 @@ class StudySpec:
     def from_dict(cls, raw: dict, where: str = "the study") -> StudySpec:
         _check_keys(
             raw,
-            {"name", "description", "methods", "seeds", "dataset", "heldout", "train", "eval", "variants", "paper"},
+            {
+                "name",
+                "description",
+                "methods",
+                "seeds",
+                "dataset",
+                "heldout",
+                "train",
+                "eval",
+                "variants",
+                "paper",
+            },
             where,
         )
         for required in ("name", "methods", "seeds"):
@@ -166,7 +180,9 @@ class StudySpec:
             methods=list(raw["methods"]),
             seeds=[int(s) for s in raw["seeds"]],
             dataset=_dataset(raw.get("dataset", {}), DatasetSpec(), f"{where}: dataset"),
-            heldout=_dataset(raw.get("heldout", {}), DatasetSpec(num_demos=20, seed=100_000), f"{where}: heldout"),
+            heldout=_dataset(
+                raw.get("heldout", {}), DatasetSpec(num_demos=20, seed=100_000), f"{where}: heldout"
+            ),
             steps=train.get("steps"),
             batch_size=train.get("batch_size"),
             policy=dict(train.get("policy", {})),
