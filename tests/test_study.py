@@ -167,3 +167,40 @@ def _trainers(work: Path) -> str:
     return subprocess.run(
         ["pgrep", "-f", f"output_dir={work}"], capture_output=True, text=True
     ).stdout.strip()
+
+
+def test_runs_with_the_same_settings_train_once_and_failures_are_retried(tmp_path, monkeypatch):
+    """The bookkeeping of run_study, with the CLIs replaced by a stand-in that records its calls."""
+    from lerobot_beac.study import runner
+
+    calls, bc_attempts = [], []
+
+    def fake_execute(run, paths, threads, async_envs=False):
+        calls.append(run.run_id)
+        if run.method == "bc":
+            bc_attempts.append(run.run_id)
+            if len(bc_attempts) == 1:  # the first bc training fails
+                raise runner.RunFailed("train", 1, tmp_path / "train.log")
+        return {"run_id": run.run_id, "run_hash": run.run_hash, "pc_success": 50.0, "method": run.method}
+
+    monkeypatch.setattr(runner, "execute_run", fake_execute)
+    monkeypatch.setattr(runner, "record_dataset", lambda *a, **k: None)
+    monkeypatch.setattr(runner, "check_eval_seeds", lambda *a, **k: None)
+    study = spec(seeds=[1], variants=[{"name": "a"}, {"name": "b"}, {"name": "c", "train": {"steps": 5}}])
+    paths = runner.StudyPaths(out=tmp_path / "out", work=tmp_path / "work")
+
+    summary = runner.run_study(study, paths, progress=False)
+    assert sorted(calls) == ["a/bc/seed1", "a/ours/seed1", "c/bc/seed1", "c/ours/seed1"]  # b is a's settings
+    assert (summary.finished, summary.failed) == (4, 2)  # a/bc failed, and b/bc with it
+    assert sorted(r["run_id"] for r in read_rows(paths.results)) == [
+        "a/ours/seed1", "b/ours/seed1", "c/bc/seed1", "c/ours/seed1",
+    ]  # fmt: skip
+    failures = read_rows(paths.failures)
+    assert sorted(r["run_id"] for r in failures) == ["a/bc/seed1", "b/bc/seed1"]
+    assert failures[0]["step"] == "train" and failures[0]["returncode"] == 1
+
+    calls.clear()
+    summary = runner.run_study(study, paths, progress=False)
+    assert calls == ["a/bc/seed1"]  # only the failed settings are retried
+    assert (summary.finished, summary.already_done, summary.failed) == (2, 4, 0)
+    assert len(read_rows(paths.results)) == 6

@@ -405,6 +405,10 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, a
     for run in todo:
         check_eval_seeds(run, paths)
 
+    # Variants with the same settings (the base point of several sensitivity axes) train once.
+    sharing: dict[str, list[RunSpec]] = {}
+    for run in todo:
+        sharing.setdefault(run.run_hash, []).append(run)
     finished = failed = 0
     bar = tqdm(
         total=total,
@@ -414,18 +418,20 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, a
         disable=not progress,
     )
     try:
+        distinct = [runs[0] for runs in sharing.values()]
         for run, outcome in _launch(
-            todo, paths, workers, threads, launcher, cluster, timeout_min, async_envs
+            distinct, paths, workers, threads, launcher, cluster, timeout_min, async_envs
         ):
-            if isinstance(outcome, dict):
-                append_row(paths.results, outcome)
-                finished += 1
-                bar.set_postfix_str(f"{run.run_id}: {outcome['pc_success']:.0f}%")
-            else:
-                failed += 1
-                append_row(paths.failures, failure_row(run, outcome))
-                logger.error("%s failed: %s", run.run_id, outcome)
-            bar.update(1)
+            for same in sharing[run.run_hash]:
+                if isinstance(outcome, dict):
+                    append_row(paths.results, {**outcome, **_labels(same)})
+                    finished += 1
+                    bar.set_postfix_str(f"{same.run_id}: {outcome['pc_success']:.0f}%")
+                else:
+                    failed += 1
+                    append_row(paths.failures, failure_row(same, outcome))
+                    logger.error("%s failed: %s", same.run_id, outcome)
+                bar.update(1)
     finally:
         bar.close()
     return StudySummary(
