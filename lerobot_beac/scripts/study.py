@@ -19,7 +19,7 @@ from pathlib import Path
 
 from lerobot.utils.utils import init_logging
 
-from lerobot_beac.study.runner import StudyError, StudyPaths, describe, run_study
+from lerobot_beac.study.runner import Launch, StudyError, StudyPaths, describe, run_study
 from lerobot_beac.study.spec import StudySpec, StudySpecError
 
 
@@ -96,16 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.dry_run:
             logging.info("%s", describe(spec, paths))
             return 0
-        summary = run_study(
-            spec,
-            paths,
-            workers=args.workers,
-            launcher=args.launcher,
-            cluster=args.cluster,
-            timeout_min=args.timeout_min,
-            progress=not args.no_progress,
-            async_envs=args.async_envs,
-        )
+        launch = Launch(args.workers, args.launcher, args.cluster, args.timeout_min, args.async_envs)
+        summary = run_study(spec, paths, launch, progress=not args.no_progress)
     except (StudySpecError, StudyError) as err:
         logging.error("%s", err)
         return 2

@@ -333,6 +333,35 @@ def _labels(run: RunSpec) -> dict:
 
 
 # ---------------------------------------------------------------------------- the study
+@dataclass(frozen=True)
+class Launch:
+    """How runs are executed (none of it changes a result, so none of it is in a run's hash).
+
+    Attributes:
+        workers: runs at a time; each gets cores // workers threads.
+        launcher: "local" (a thread pool on this machine) or "submitit".
+        cluster: with submitit: "slurm", "local", "debug", or None (Slurm if available).
+        timeout_min: with submitit: the time limit of each job.
+        async_envs: lerobot-eval with one process per env (see `eval_command`).
+    """
+
+    workers: int = 1
+    launcher: str = "local"
+    cluster: str | None = None
+    timeout_min: int = 120
+    async_envs: bool = False
+
+    def __post_init__(self):
+        if self.workers < 1:
+            raise StudyError(f"--workers must be >= 1, got {self.workers}.")
+        if self.launcher not in ("local", "submitit"):
+            raise StudyError(f"--launcher must be 'local' or 'submitit', got {self.launcher!r}.")
+
+    @property
+    def threads(self) -> int:
+        return max(1, (os.cpu_count() or 1) // self.workers)
+
+
 @dataclass
 class StudySummary:
     study: str
@@ -360,19 +389,8 @@ def pending_runs(spec: StudySpec, paths: StudyPaths) -> tuple[list[RunSpec], int
 
 
 def run_study(
-    spec: StudySpec,
-    paths: StudyPaths,
-    workers: int = 1,
-    launcher: str = "local",
-    cluster: str | None = None,
-    timeout_min: int = 120,
-    progress: bool = True,
-    async_envs: bool = False,
+    spec: StudySpec, paths: StudyPaths, launch: Launch = Launch(), progress: bool = True
 ) -> StudySummary:
-    if workers < 1:
-        raise StudyError(f"--workers must be >= 1, got {workers}.")
-    if launcher not in ("local", "submitit"):
-        raise StudyError(f"--launcher must be 'local' or 'submitit', got {launcher!r}.")
     paths.out.mkdir(parents=True, exist_ok=True)
     paths.work.mkdir(parents=True, exist_ok=True)
     with open(paths.work / ".study.lock", "w") as lock:  # one study at a time per work folder
@@ -382,10 +400,10 @@ def run_study(
             raise StudyError(
                 f"Another beac-study is running on {paths.work}; wait for it or stop it."
             ) from None
-        return _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, async_envs)
+        return _run_study(spec, paths, launch, progress)
 
 
-def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, async_envs) -> StudySummary:
+def _run_study(spec: StudySpec, paths: StudyPaths, launch: Launch, progress: bool) -> StudySummary:
     t0 = time.perf_counter()
     (paths.out / "study.json").write_text(json.dumps(spec.source, indent=2) + "\n")
     todo, already = pending_runs(spec, paths)
@@ -397,7 +415,6 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, a
             collected.append(run)
     todo = [run for run in todo if run not in collected]
     total = len(todo) + already + len(collected)
-    threads = max(1, (os.cpu_count() or 1) // workers)
 
     needed = {run.dataset for run in todo} | {run.heldout for run in todo}
     for dataset in sorted(needed, key=lambda d: d.key):
@@ -419,9 +436,7 @@ def _run_study(spec, paths, workers, launcher, cluster, timeout_min, progress, a
     )
     try:
         distinct = [runs[0] for runs in sharing.values()]
-        for run, outcome in _launch(
-            distinct, paths, workers, threads, launcher, cluster, timeout_min, async_envs
-        ):
+        for run, outcome in _launch(distinct, paths, launch):
             for same in sharing[run.run_hash]:
                 if isinstance(outcome, dict):
                     append_row(paths.results, {**outcome, **_labels(same)})
@@ -451,14 +466,14 @@ def failure_row(run: RunSpec, error: BaseException) -> dict:
     return row
 
 
-def _launch(todo, paths, workers, threads, launcher, cluster, timeout_min, async_envs):
-    """Yield (run, result row or the exception) as runs finish, ``workers`` at a time."""
-    if launcher == "submitit":
-        yield from _launch_submitit(todo, paths, workers, threads, cluster, timeout_min, async_envs)
+def _launch(todo: list[RunSpec], paths: StudyPaths, launch: Launch):
+    """Yield (run, result row or the exception) as runs finish, ``launch.workers`` at a time."""
+    if launch.launcher == "submitit":
+        yield from _launch_submitit(todo, paths, launch)
         return
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    with ThreadPoolExecutor(max_workers=launch.workers) as pool:
         futures: dict[Future, RunSpec] = {
-            pool.submit(execute_run, run, paths, threads, async_envs): run for run in todo
+            pool.submit(execute_run, run, paths, launch.threads, launch.async_envs): run for run in todo
         }
         pending = set(futures)
         try:
@@ -472,25 +487,29 @@ def _launch(todo, paths, workers, threads, launcher, cluster, timeout_min, async
                 future.cancel()
 
 
-def _launch_submitit(todo, paths, workers, threads, cluster, timeout_min, async_envs):
+def _launch_submitit(todo: list[RunSpec], paths: StudyPaths, launch: Launch):
     """Each run a submitit job: one Slurm job array (``workers`` at a time) on a cluster; on the
     local executor, a sliding window of ``workers`` jobs."""
     import submitit
 
-    executor = submitit.AutoExecutor(folder=paths.work / "submitit", cluster=cluster)
+    executor = submitit.AutoExecutor(folder=paths.work / "submitit", cluster=launch.cluster)
     executor.update_parameters(
-        timeout_min=timeout_min, cpus_per_task=threads, name="beac-study", slurm_array_parallelism=workers
+        timeout_min=launch.timeout_min,
+        cpus_per_task=launch.threads,
+        name="beac-study",
+        slurm_array_parallelism=launch.workers,
     )
+    args = (paths, launch.threads, launch.async_envs)
     if executor.cluster == "slurm":
         with executor.batch():
-            jobs = [executor.submit(execute_run, run, paths, threads, async_envs) for run in todo]
+            jobs = [executor.submit(execute_run, run, *args) for run in todo]
         queue, running = [], dict(zip(jobs, todo, strict=True))
     else:
         queue, running = list(todo), {}
     while queue or running:
-        while queue and len(running) < workers:
+        while queue and len(running) < launch.workers:
             run = queue.pop(0)
-            running[executor.submit(execute_run, run, paths, threads, async_envs)] = run
+            running[executor.submit(execute_run, run, *args)] = run
         for job in [job for job in running if job.done()]:
             run = running.pop(job)
             yield run, _job_outcome(job)
