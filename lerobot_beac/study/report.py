@@ -18,6 +18,7 @@ Statistics, as reported:
 from __future__ import annotations
 
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -152,19 +153,24 @@ def write_report(out: Path) -> Path:
         if variant != DEFAULT_VARIANT or len({r["variant"] for r in rows}) > 1:
             lines += [f"## Variant `{variant}`", ""]
         lines += method_table(group, study.get("paper", {}).get(variant, {})) + [""]
-        figure = figures / f"success_{variant}.png"
+        figure = figures / f"success_{_slug(variant)}.png"
         plot_success(group, figure, f"{name}: {variant}")
         lines += [f"![success per method, {variant}](figures/{figure.name})", ""]
 
     axes = [a for a in dict.fromkeys(r["axis"] for r in rows) if a]
     for axis in axes:
-        figure = figures / f"axis_{axis}.png"
+        figure = figures / f"axis_{_slug(axis)}.png"
         plot_axis([r for r in rows if r["axis"] == axis], axis, figure)
         lines += [f"## Axis `{axis}`", "", f"![success against {axis}](figures/{figure.name})", ""]
 
     report = out / "report.md"
     report.write_text("\n".join(lines).rstrip() + "\n")
     return report
+
+
+def _slug(name) -> str:
+    """A file-name-safe form of a variant or axis name ("k=3" -> "k_3")."""
+    return re.sub(r"[^A-Za-z0-9.-]+", "_", str(name)).strip("_")
 
 
 def _provenance(rows: list[dict], out: Path) -> list[str]:
