@@ -49,7 +49,8 @@ from lerobot.datasets.utils import INFO_PATH, DatasetInfo
 from lerobot.utils.constants import ACTION, OBS_STATE
 from tqdm import tqdm
 
-from gym_invisible_push import ENV_ID, TASK_DESCRIPTION
+from gym_invisible_push import ENV_ID, MAX_EPISODE_STEPS, TASK_DESCRIPTION
+from gym_invisible_push.layout import resolve_layout
 from lerobot_beac.dataset import (
     FPS,
     MODE_KEY,
@@ -95,6 +96,17 @@ class RecordingConfig:
         push_to_hub: upload the dataset with `LeRobotDataset.push_to_hub` when done.
         private: create the Hub repository as private.
         ft_noise_std: wrist force/torque noise of the env (N, N m).
+        layout: overrides of the env's task geometry (`gym_invisible_push.TaskLayout` fields, JSON
+            values), e.g. ``{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}``;
+            None: the default.
+        exploration: overrides of the sweep's parameters (`SweepExplorationConfig` fields), e.g.
+            ``{"num_lanes": 5, "sweep_length": 0.44}``; None: the default pattern.
+        max_episode_steps: the env's step limit (truncation); None: the registered 200.
+
+    The last three are kept in the recording's settings (`env_kwargs`, `exploration`), so that
+    a resume must use them and a replay rebuilds the same env. Values at their defaults add
+    nothing to ``env_kwargs``: a default recording's settings are those of datasets recorded
+    before these options existed.
     """
 
     repo_id: str
@@ -105,6 +117,9 @@ class RecordingConfig:
     push_to_hub: bool = False
     private: bool = False
     ft_noise_std: float = 0.0
+    layout: dict | None = None
+    exploration: dict | None = None
+    max_episode_steps: int | None = None
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -112,6 +127,37 @@ class RecordingConfig:
             raise RecordingError(f"num_episodes must be at least 1, got {self.num_episodes}.")
         if self.ft_noise_std < 0:
             raise RecordingError(f"ft_noise_std must be >= 0, got {self.ft_noise_std}.")
+        if self.max_episode_steps is not None and not (
+            _is_a(self.max_episode_steps, int) and self.max_episode_steps >= 1
+        ):
+            raise RecordingError(
+                f"max_episode_steps must be an integer >= 1, got {self.max_episode_steps!r}."
+            )
+        for name, check in [("layout", self.env_kwargs), ("exploration", self.exploration_settings)]:
+            try:
+                check()
+            except (ValueError, TypeError) as err:
+                raise RecordingError(f"Bad {name}: {err}") from None
+
+    def env_kwargs(self) -> dict:
+        """The env's keyword arguments as the recording's settings keep them (JSON values).
+
+        ``layout`` holds only the fields that differ from the default layout (tuples as lists),
+        ``max_episode_steps`` is there only when it is not the registered limit.
+        """
+        kwargs = {"ft_noise_std": self.ft_noise_std}
+        layout = resolve_layout(self.layout).overrides() if self.layout is not None else {}
+        if layout:
+            kwargs["layout"] = layout
+        if self.max_episode_steps is not None and self.max_episode_steps != MAX_EPISODE_STEPS:
+            kwargs["max_episode_steps"] = self.max_episode_steps
+        return kwargs
+
+    def exploration_settings(self) -> dict:
+        """The sweep's parameters, all of them, as the recording's settings keep them."""
+        if self.exploration is not None and not isinstance(self.exploration, dict):
+            raise ValueError(f"expected a dict of SweepExplorationConfig fields, got {self.exploration!r}")
+        return SweepExplorationConfig.from_dict(self.exploration or {}).to_dict()
 
 
 @dataclass
@@ -428,7 +474,7 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
 def _create_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo]:
     if cfg.root.exists():
         cfg.root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
-    info = RecordingInfo(seed=cfg.seed, env_kwargs=env_kwargs)
+    info = RecordingInfo(seed=cfg.seed, env_kwargs=env_kwargs, exploration=cfg.exploration_settings())
     dataset = LeRobotDataset.create(
         repo_id=cfg.repo_id,
         fps=FPS,
@@ -449,7 +495,7 @@ def _check_same_settings(cfg: RecordingConfig, info: RecordingInfo, env_kwargs: 
         ("seed", info.seed, cfg.seed),
         ("env_id", info.env_id, ENV_ID),
         ("env_kwargs", info.env_kwargs, env_kwargs),
-        ("exploration", info.exploration, SweepExplorationConfig().to_dict()),
+        ("exploration", info.exploration, cfg.exploration_settings()),
         ("demonstrator", info.demonstrator, asdict(DemonstratorConfig())),
     ]
     mismatches = {
@@ -506,7 +552,7 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
         RecordingInterrupted: after Ctrl-C or SIGTERM (or a KeyboardInterrupt), once the
             episodes saved so far have been finalized; it carries the summary.
     """
-    env_kwargs = {"ft_noise_std": cfg.ft_noise_std}
+    env_kwargs = cfg.env_kwargs()
     dataset, info, derived = _open_dataset(cfg, env_kwargs)
     start_episodes, start_frames = dataset.meta.total_episodes, dataset.meta.total_frames
     env = gym.make(ENV_ID, **env_kwargs)

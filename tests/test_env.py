@@ -176,3 +176,54 @@ def test_non_finite_action_is_refused_and_leaves_the_state_untouched(bad):
     assert (reward, terminated, truncated) == expected[1:4]
     np.testing.assert_array_equal(info["object_pos"], expected[4]["object_pos"])
     env.close()
+
+
+# ------------------------------------------------------------------ layout overrides (task variants)
+WIDE = gym_invisible_push.WIDE_REGION
+
+
+def test_layout_as_a_dict_of_json_overrides():
+    """A dict of TaskLayout fields in JSON values (lists for pairs), as gym.make, LeRobot's
+    --env.layout and a recording's env_kwargs pass it."""
+    env = gym.make(ENV_ID, layout=WIDE["layout"], max_episode_steps=WIDE["max_episode_steps"])
+    layout = env.unwrapped.layout
+    assert isinstance(layout, gym_invisible_push.TaskLayout)
+    assert layout.object_range == 0.15 and layout.home_xy == (0.975, 0.75 - 2 * 0.2 / 3)
+    assert isinstance(layout.home_xy, tuple) and layout.goal_xy == LAYOUT.goal_xy  # the rest is the default's
+    assert env.spec.max_episode_steps == 400
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs["agent_pos"][:3], layout.home_pos, atol=1e-3)
+    positions = np.array([env.reset(seed=seed)[1]["object_pos"][:2] for seed in range(40)])
+    offsets = np.abs(positions - LAYOUT.object_nominal_xy)
+    assert offsets.max() <= 0.15 + 1e-9 and offsets.max() > LAYOUT.object_range  # the wider region
+    env.close()
+
+
+def test_layout_overrides_round_trip_and_defaults():
+    resolve = gym_invisible_push.resolve_layout
+    assert resolve(None) is LAYOUT and resolve(LAYOUT) is LAYOUT and resolve({}) == LAYOUT
+    wide = resolve(WIDE["layout"])
+    assert wide.overrides() == WIDE["layout"] and resolve(wide.overrides()) == wide
+    assert LAYOUT.overrides() == {}
+    assert resolve({"object_range": 0.1}) == LAYOUT  # an override at the default value changes nothing
+    assert resolve({"goal_xy": (1.1, 1.0), "object_mass": 3}).goal_xy == (1.1, 1.0)
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (
+            {"object_rnage": 0.15},
+            r"Unknown TaskLayout fields \['object_rnage'\]; the allowed fields are \[.*'object_range'.*'home_xy'\]",
+        ),
+        ({"home_xy": [0.975]}, r"TaskLayout.home_xy must be a pair of finite numbers"),
+        ({"home_xy": "0.9, 0.6"}, r"TaskLayout.home_xy must be a pair"),
+        ({"object_range": "0.15"}, r"TaskLayout.object_range must be a finite number"),
+        ({"object_range": float("nan")}, r"TaskLayout.object_range must be a finite number"),
+        ({"object_range": True}, r"TaskLayout.object_range must be a finite number"),
+        ([["object_range", 0.15]], r"must be a dict of TaskLayout fields"),
+    ],
+)
+def test_bad_layout_overrides(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        InvisiblePushEnv(layout=overrides)

@@ -1,8 +1,9 @@
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-from gym_invisible_push import DEFAULT_LAYOUT
+from gym_invisible_push import DEFAULT_LAYOUT, ENV_ID, WIDE_REGION, resolve_layout
 from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
 
 
@@ -70,3 +71,41 @@ def test_one_cycle_touches_the_object_anywhere_in_its_region(env, corner):
             assert policy.segment_names[phase] == "forward"
             return
     pytest.fail(f"no contact with an object at {xy} in one exploration cycle")
+
+
+def test_wide_region_variant_pattern():
+    """`WIDE_REGION`: 5 lanes covering Y in [0.60, 0.90], forward sweeps from clear of the
+    nearest object to past the farthest, one cycle 268 steps."""
+    layout = resolve_layout(WIDE_REGION["layout"])
+    policy = ExplorationPolicy(SweepExplorationConfig.from_dict(WIDE_REGION["exploration"]))
+    assert policy.cycle_length == 268
+    path = layout.home_pos + np.cumsum(policy.action_table, axis=0)
+    forward = path[np.array(policy.segment_names) == "forward"]
+    lanes = np.unique(np.round(forward[:, 1], 4))
+    low, high = (
+        np.asarray(layout.object_nominal_xy) - layout.object_range,
+        np.asarray(layout.object_nominal_xy) + layout.object_range,
+    )
+    # Every Y of the region is nearer a lane than the contact distance.
+    ys = np.linspace(low[1], high[1], 301)
+    assert np.abs(ys[:, None] - lanes[None]).min(1).max() < layout.contact_distance - 0.02
+    assert layout.home_xy[0] < low[0] - layout.contact_distance  # the sweep starts clear of every object
+    assert forward[:, 0].max() > high[0] + 0.06  # and ends past the farthest
+
+
+@pytest.mark.parametrize("corner", [(-1, -1), (1, 1), (1, -1), (-1, 1)])
+def test_wide_region_cycle_touches_the_object_anywhere_in_its_region(corner):
+    env = gym.make(ENV_ID, **{k: WIDE_REGION[k] for k in ("layout", "max_episode_steps")})
+    layout = env.unwrapped.layout
+    xy = np.asarray(layout.object_nominal_xy) + (layout.object_range - 1e-3) * np.asarray(corner)
+    env.reset(options={"object_xy": xy})
+    policy = ExplorationPolicy(SweepExplorationConfig.from_dict(WIDE_REGION["exploration"]))
+    try:
+        for phase in range(policy.cycle_length):
+            obs, *_ = env.step(policy.action(phase))
+            if np.linalg.norm(obs["agent_pos"][6:9]) > 5.0:
+                assert policy.segment_names[phase] == "forward"
+                return
+        pytest.fail(f"no contact with an object at {xy} in one exploration cycle")
+    finally:
+        env.close()

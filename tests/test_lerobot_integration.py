@@ -1,11 +1,15 @@
 """The project as LeRobot sees it: plugin discovery and `--env.type=invisible_push`."""
 
 import importlib.metadata
+import json
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
+import draccus
 import numpy as np
+import pytest
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.utils import env_to_policy_features, preprocess_observation
@@ -73,3 +77,37 @@ def test_lerobot_train_shows_why_a_setting_is_refused(tmp_path):
     assert done.returncode != 0
     assert "k must be >= 1, got 0" in done.stderr
     assert not (tmp_path / "train").exists()
+
+
+def test_env_config_forwards_a_layout_only_when_set():
+    layout = gym_invisible_push.WIDE_REGION["layout"]
+    assert "layout" not in make_env_config("invisible_push").gym_kwargs  # the default task as before
+    cfg = make_env_config("invisible_push", layout=layout, episode_length=400)
+    assert cfg.gym_kwargs["layout"] == layout and cfg.gym_kwargs["max_episode_steps"] == 400
+    vec = make_env(cfg, n_envs=1)["invisible_push"][0]
+    try:
+        obs, _ = vec.reset(seed=[0])
+        home = gym_invisible_push.resolve_layout(layout).home_pos
+        np.testing.assert_allclose(obs["agent_pos"][0, :3], home, atol=1e-3)
+        assert vec.call("_max_episode_steps")[0] == 400
+        assert vec.call("layout")[0] == gym_invisible_push.resolve_layout(layout)
+    finally:
+        vec.close()
+
+
+def test_env_layout_on_the_command_line(caplog):
+    """`lerobot-eval --env.type=invisible_push --env.layout='{...}'`: draccus reads the JSON."""
+    layout = gym_invisible_push.WIDE_REGION["layout"]
+
+    @dataclass
+    class Args:
+        env: EnvConfig
+
+    args = ["--env.type=invisible_push", f"--env.layout={json.dumps(layout)}", "--env.episode_length=400"]
+    cfg = draccus.parse(Args, args=args).env
+    assert cfg.layout == layout and cfg.episode_length == 400
+    assert draccus.parse(Args, args=["--env.type=invisible_push"]).env.layout is None
+    with pytest.raises(draccus.utils.ParsingError):
+        draccus.parse(Args, args=["--env.type=invisible_push", '--env.layout={"object_rnage": 0.15}'])
+    # draccus hides the reason behind "Couldn't instantiate class"; the log shows it.
+    assert "Invalid --env.layout: Unknown TaskLayout fields ['object_rnage']" in caplog.text

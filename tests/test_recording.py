@@ -12,13 +12,21 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
+from lerobot.datasets.io_utils import load_info
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from gym_invisible_push import ENV_ID, TASK_DESCRIPTION
+from gym_invisible_push import ENV_ID, TASK_DESCRIPTION, WIDE_REGION
 from lerobot_beac import recording
-from lerobot_beac.dataset import MODE_KEY, RECORDING_INFO_PATH, VIDEO_BACKEND, load_episodes
+from lerobot_beac.dataset import (
+    MODE_KEY,
+    RECORDING_INFO_PATH,
+    VIDEO_BACKEND,
+    load_episodes,
+    recording_settings,
+)
 from lerobot_beac.demonstrator import ScriptedDemonstrator, run_episode
+from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
 from lerobot_beac.recording import (
     RecordingConfig,
     RecordingError,
@@ -28,6 +36,8 @@ from lerobot_beac.recording import (
 )
 from lerobot_beac.replay import replay_dataset
 from lerobot_beac.scripts import observability as observability_cli
+from lerobot_beac.scripts import record as record_cli
+from lerobot_beac.scripts.record import build_parser
 
 REPO_ID = "local/invisible_push_test"  # as in conftest's recorded_dataset
 
@@ -316,3 +326,160 @@ def test_cli_sigterm_keeps_saved_episodes(tmp_path):
     reader.join(timeout=5)
     kept = LeRobotDataset(REPO_ID, root=root, video_backend=VIDEO_BACKEND).num_episodes
     assert kept >= 3 and len(RecordingInfo.load(root).episodes) == kept
+
+
+# ------------------------------------------------------------------ a task variant (WIDE_REGION)
+WIDE = {k: WIDE_REGION[k] for k in ("layout", "exploration", "max_episode_steps")}
+
+
+def _wide(root, num_episodes, resume=False, **overrides):
+    return record_demonstrations(
+        RecordingConfig(
+            repo_id=REPO_ID, root=root, num_episodes=num_episodes, resume=resume, **{**WIDE, **overrides}
+        ),
+        progress=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def wide_dataset(tmp_path_factory):
+    """Two demonstrations of the wide-region variant, seeds 0 and 1 (seed 1 takes 231 steps,
+    more than the default limit of 200)."""
+    root = tmp_path_factory.mktemp("wide") / "demos"
+    return root, _wide(root, 2)
+
+
+def test_defaults_add_nothing_to_the_settings(recorded_dataset):
+    """A default recording's settings are those of datasets recorded before these options."""
+    assert RecordingInfo.load(recorded_dataset[0]).env_kwargs == {"ft_noise_std": 0.0}
+    for kwargs in [
+        {},
+        {"layout": {}, "exploration": {}},
+        {"layout": {"object_range": 0.1}, "max_episode_steps": 200},
+    ]:
+        cfg = RecordingConfig(repo_id=REPO_ID, root="x", num_episodes=1, **kwargs)
+        assert cfg.env_kwargs() == {"ft_noise_std": 0.0}
+        assert cfg.exploration_settings() == SweepExplorationConfig().to_dict()
+
+
+def test_a_variant_is_recorded_with_its_settings(wide_dataset):
+    root, summary = wide_dataset
+    assert summary.episodes == 2 and summary.successes == summary.attempts == 2
+    info = RecordingInfo.load(root)
+    assert info.env_kwargs == {"ft_noise_std": 0.0, "layout": WIDE["layout"], "max_episode_steps": 400}
+    assert info.exploration == {**SweepExplorationConfig().to_dict(), **WIDE["exploration"]}
+    assert recording_settings(load_info(root).features) == info.settings()  # kept with the seed feature too
+    assert [e["frames"] for e in info.episodes][1] > 200  # the variant's step limit was used
+    # Every frame is what the demonstrator did in the variant: its env, its exploration pattern.
+    env = gym.make(ENV_ID, **info.env_kwargs)
+    demonstrator = ScriptedDemonstrator(env, ExplorationPolicy(SweepExplorationConfig(**info.exploration)))
+    for episode, meta in zip(load_episodes(root, REPO_ID), info.episodes, strict=True):
+        frames = []
+        run_episode(
+            env,
+            demonstrator,
+            seed=meta["seed"],
+            on_step=lambda o, a, m, frames=frames: frames.append((o["agent_pos"], a)),
+        )
+        np.testing.assert_array_equal(episode["state"], np.array([f[0] for f in frames]))
+        np.testing.assert_array_equal(episode["action"], np.array([f[1] for f in frames]))
+    env.close()
+
+
+def test_a_variant_replays_exactly_with_its_env(wide_dataset, monkeypatch):
+    made = []
+    make = gym.make
+    monkeypatch.setattr(gym, "make", lambda *args, **kwargs: made.append(kwargs) or make(*args, **kwargs))
+    episodes = replay_dataset(wide_dataset[0], REPO_ID)  # raises if a replay diverges
+    assert made == [{"ft_noise_std": 0.0, "layout": WIDE["layout"], "max_episode_steps": 400}]
+    start = np.array([ep["object_xy"][0] for ep in episodes])
+    assert np.abs(start - np.array([1.20, 0.75])).max() <= 0.15
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (
+            {"layout": None},
+            r"env_kwargs: dataset has .*'layout'.*this run has \{'ft_noise_std': 0.0, 'max_episode_steps': 400\}",
+        ),
+        (
+            {"layout": {**WIDE_REGION["layout"], "object_range": 0.14}},
+            r"env_kwargs: dataset has .*0\.15.*this run has .*0\.14",
+        ),
+        ({"max_episode_steps": None}, r"env_kwargs: dataset has .*'max_episode_steps': 400.*this run has"),
+        (
+            {"exploration": {"num_lanes": 5}},
+            r"exploration: dataset has .*'sweep_length': 0\.44.*this run has .*'sweep_length': 0\.34",
+        ),
+        ({"exploration": None}, r"exploration: dataset has .*'num_lanes': 5"),
+    ],
+)
+def test_resume_of_a_variant_refuses_other_settings(wide_dataset, overrides, message):
+    root, _ = wide_dataset
+    before = _tree_digest(root)
+    with pytest.raises(RecordingError, match=message):
+        _wide(root, 3, resume=True, **overrides)
+    assert _tree_digest(root) == before
+
+
+def test_resume_of_a_variant_equals_an_uninterrupted_run(wide_dataset, tmp_path):
+    root = tmp_path / "resumed"
+    shutil.copytree(wide_dataset[0], root)
+    summary = _wide(root, 3, resume=True)
+    assert summary.new_episodes == 1 and [e["seed"] for e in RecordingInfo.load(root).episodes] == [0, 1, 2]
+    reference = tmp_path / "reference"
+    _wide(reference, 3)
+    for a, b in zip(load_episodes(root, REPO_ID), load_episodes(reference, REPO_ID), strict=True):
+        for key in ("state", "action", "mode"):
+            np.testing.assert_array_equal(a[key], b[key])
+    assert RecordingInfo.load(root).settings() == RecordingInfo.load(reference).settings()
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (
+            {"layout": {"object_rnage": 0.15}},
+            r"Bad layout: Unknown TaskLayout fields \['object_rnage'\]; the allowed fields are",
+        ),
+        ({"layout": {"home_xy": [1.0]}}, r"Bad layout: TaskLayout.home_xy must be a pair"),
+        ({"exploration": {"lanes": 5}}, r"Bad exploration: Unknown exploration parameters \['lanes'\]"),
+        ({"exploration": {"num_lanes": 0}}, r"Bad exploration: .*num_lanes must be >= 1"),
+        ({"exploration": [5]}, r"Bad exploration: expected a dict"),
+        ({"max_episode_steps": 0}, r"max_episode_steps must be an integer >= 1"),
+    ],
+)
+def test_bad_variant_settings(kwargs, message):
+    with pytest.raises(RecordingError, match=message):
+        RecordingConfig(repo_id=REPO_ID, root="x", num_episodes=1, **kwargs)
+
+
+def test_cli_variant_options(tmp_path, capsys):
+    layout, exploration = json.dumps(WIDE["layout"]), json.dumps(WIDE["exploration"])
+    args = build_parser().parse_args(
+        [
+            "--repo-id",
+            REPO_ID,
+            "--root",
+            "x",
+            f"--layout={layout}",
+            f"--exploration={exploration}",
+            "--max-episode-steps=400",
+        ]
+    )
+    assert (args.layout, args.exploration, args.max_episode_steps) == (
+        WIDE["layout"],
+        WIDE["exploration"],
+        400,
+    )
+    defaults = build_parser().parse_args(["--repo-id", REPO_ID, "--root", "x"])
+    assert (defaults.layout, defaults.exploration, defaults.max_episode_steps) == (None, None, None)
+    for bad in ["--layout={object_range: 0.15}", "--layout=[0.15]"]:
+        with pytest.raises(SystemExit) as stop:
+            build_parser().parse_args(["--repo-id", REPO_ID, "--root", "x", bad])
+        assert stop.value.code == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    root = tmp_path / "never"
+    assert record_cli.main(["--repo-id", REPO_ID, "--root", str(root), '--layout={"object_rnage": 0.1}']) == 2
+    assert not root.exists()

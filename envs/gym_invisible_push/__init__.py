@@ -23,7 +23,12 @@ from gym_invisible_push.invisible_push import (  # noqa: E402  (after the notice
     TASK_DESCRIPTION,
     InvisiblePushEnv,
 )
-from gym_invisible_push.layout import DEFAULT_LAYOUT, TaskLayout  # noqa: E402
+from gym_invisible_push.layout import (  # noqa: E402
+    DEFAULT_LAYOUT,
+    WIDE_REGION,
+    TaskLayout,
+    resolve_layout,
+)
 
 ENV_ID = "gym_invisible_push/InvisiblePush-v0"
 # The scripted demonstrator's slowest episode over 1000 seeds takes 120 steps; the limit
@@ -47,4 +52,6 @@ __all__ = [
     "TASK_DESCRIPTION",
     "InvisiblePushEnv",
     "TaskLayout",
+    "WIDE_REGION",
+    "resolve_layout",
 ]

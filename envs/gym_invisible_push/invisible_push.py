@@ -24,7 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils.ezpickle import EzPickle
 from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 
-from gym_invisible_push.layout import DEFAULT_LAYOUT, TaskLayout
+from gym_invisible_push.layout import TaskLayout, resolve_layout
 from gym_invisible_push.model import FETCH_PUSH_XML, FORCE_SENSOR, FT_SITE, TORQUE_SENSOR, build_spec
 
 OBS_DIM = 12
@@ -73,7 +73,7 @@ class InvisiblePushEnv(MujocoFetchEnv, EzPickle):
         height: int = 480,
         max_step: float = 0.03,
         ft_noise_std: float = 0.0,
-        layout: TaskLayout | None = None,
+        layout: TaskLayout | dict | None = None,
     ):
         """
         Args:
@@ -82,13 +82,17 @@ class InvisiblePushEnv(MujocoFetchEnv, EzPickle):
             max_step: bound on each action component (metres per 0.04 s step).
             ft_noise_std: standard deviation of Gaussian noise added to each force (N) and
                 torque (N m) reading; 0 gives the noiseless sensor.
-            layout: the task geometry (object, goal, tool, home pose).
+            layout: the task geometry (object, goal, tool, home pose): a `TaskLayout`, or a dict
+                of overrides of the default layout's fields in plain JSON values (so that it can
+                travel through ``gym.make``, LeRobot's ``--env.layout`` and a recording's
+                settings), e.g. ``{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}``
+                (`gym_invisible_push.WIDE_REGION`). None is the default layout.
         """
         if max_step <= 0:
             raise ValueError(f"max_step must be positive, got {max_step}")
         if ft_noise_std < 0:
             raise ValueError(f"ft_noise_std must be >= 0, got {ft_noise_std}")
-        self.layout = layout or DEFAULT_LAYOUT
+        self.layout = resolve_layout(layout)  # ValueError naming the fields for an unknown one
         self.max_step = float(max_step)
         self.ft_noise_std = float(ft_noise_std)
         super().__init__(

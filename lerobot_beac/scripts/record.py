@@ -4,11 +4,15 @@ Examples:
     beac-record --repo-id=$HF_USER/invisible_push --root=outputs/datasets/invisible_push --num-episodes=100
     beac-record ... --resume                # continue an interrupted recording
     beac-record ... --push-to-hub           # upload with LeRobotDataset.push_to_hub when done
+    beac-record ... --layout='{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}' \
+        --exploration='{"num_lanes": 5, "sweep_length": 0.44}' --max-episode-steps=400
+                                            # the wide-region variant, gym_invisible_push.WIDE_REGION
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from pathlib import Path
@@ -21,6 +25,16 @@ from lerobot_beac.recording import (
     RecordingInterrupted,
     record_demonstrations,
 )
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({err}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object {{...}}, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,6 +70,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--ft-noise-std", type=float, default=0.0, help="force/torque sensor noise std (N, N m; default: 0)"
     )
+    parser.add_argument(
+        "--layout",
+        type=_json_object,
+        default=None,
+        metavar="JSON",
+        help="overrides of the task geometry (gym_invisible_push.TaskLayout fields), e.g. "
+        '\'{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}\' (default: the default task)',
+    )
+    parser.add_argument(
+        "--exploration",
+        type=_json_object,
+        default=None,
+        metavar="JSON",
+        help="overrides of the exploration sweep (SweepExplorationConfig fields), e.g. "
+        '\'{"num_lanes": 5, "sweep_length": 0.44}\' (default: the default sweep)',
+    )
+    parser.add_argument(
+        "--max-episode-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the env's step limit (default: the registered 200)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -73,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
             push_to_hub=args.push_to_hub,
             private=args.private,
             ft_noise_std=args.ft_noise_std,
+            layout=args.layout,
+            exploration=args.exploration,
+            max_episode_steps=args.max_episode_steps,
         )
         summary = record_demonstrations(cfg, progress=not args.no_progress)
     except RecordingError as err:
