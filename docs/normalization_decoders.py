@@ -26,7 +26,7 @@ from lerobot_beac.dataset import load_episodes
 from lerobot_beac.offline_metrics import decoder_errors
 from lerobot_beac.study.figures import checkpoint
 from lerobot_beac.study.report import load
-from lerobot_beac.study.spec import DatasetSpec
+from lerobot_beac.study.spec import DatasetSpec, heldout_key
 
 GROUPS = {"position": slice(0, 3), "velocity": slice(3, 6), "force": slice(6, 9), "torque": slice(9, 12)}
 
@@ -55,10 +55,8 @@ def decoder_table(rows: list[dict], work: Path) -> dict:
     for row in rows:
         if row["method"] != "ours":
             continue
-        heldout = DatasetSpec(row["heldout_episodes"], row["heldout_seed_start"], row["ft_noise_std"])
-        errors = decoder_errors(
-            checkpoint(work, row), work / "datasets" / heldout.key, f"local/{heldout.key}"
-        )
+        key = heldout_key(row)
+        errors = decoder_errors(checkpoint(work, row), work / "datasets" / key, f"local/{key}")
         mse, r2 = np.array(errors.future_mse), np.array(errors.future_r2)
         out.setdefault(row["variant"], []).append(
             {
@@ -107,8 +105,9 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=Path("outputs/study_work"))
     args = parser.parse_args()
     _, rows = load(args.out)
-    train = DatasetSpec(rows[0]["num_demos"], rows[0]["demo_seed_start"], rows[0]["ft_noise_std"])
-    data = data_table(args.work / "datasets" / train.key, f"local/{train.key}")
+    row = rows[0]
+    key = row.get("dataset_key") or DatasetSpec(row["num_demos"], row["demo_seed_start"], row["ft_noise_std"]).key
+    data = data_table(args.work / "datasets" / key, f"local/{key}")
     decoders = decoder_table(rows, args.work)
     (args.out / "decoders.json").write_text(json.dumps({"data": data, "decoders": decoders}, indent=2) + "\n")
     (args.out / "decoders.md").write_text(markdown(data, decoders))

@@ -1,5 +1,6 @@
 """beac-study: study files, results.jsonl, and the quick study through the real CLIs."""
 
+import json
 import os
 import signal
 import subprocess
@@ -56,6 +57,27 @@ def test_runs_are_methods_by_seeds_by_variants_with_overrides():
     assert b.heldout.ft_noise_std == 1.0  # held-out demonstrations come from the same sensor
     assert runs[0].setting("k") == 5 and runs[0].batch_size == 16  # the method file's batch size
     assert b.eval_noise == 1.0  # evaluated with the sensor it was trained on, unless told otherwise
+
+
+def test_a_task_variant_reaches_the_recordings_the_policy_and_the_evaluation(tmp_path):
+    from gym_invisible_push import WIDE_REGION
+    from lerobot_beac.study import runner
+
+    (run,) = spec(methods=["ours"], seeds=[1], dataset=WIDE_REGION).runs()
+    default = spec(methods=["ours"], seeds=[1]).runs()[0]
+    assert run.heldout.layout == WIDE_REGION["layout"] and run.heldout.seed == 100000
+    assert run.dataset.key != default.dataset.key and run.heldout.key != default.heldout.key
+    assert default.dataset.key == "demos100_seed0_noise0"  # default datasets keep their folders
+    assert run.setting("exploration") == WIDE_REGION["exploration"]  # the policy sweeps as the data did
+    record = runner.record_command(run.dataset, tmp_path)
+    assert f"--max-episode-steps={WIDE_REGION['max_episode_steps']}" in record
+    assert any(
+        a.startswith("--layout=") and json.loads(a.split("=", 1)[1]) == WIDE_REGION["layout"] for a in record
+    )
+    evaluate = runner.eval_command(run, tmp_path)
+    assert f"--env.episode_length={WIDE_REGION['max_episode_steps']}" in evaluate
+    assert f"--env.layout={json.dumps(WIDE_REGION['layout'])}" in evaluate
+    assert not any(a.startswith("--env.layout") for a in runner.eval_command(default, tmp_path))
 
 
 def test_run_hash_is_the_settings_and_only_them():

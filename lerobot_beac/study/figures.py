@@ -132,10 +132,10 @@ def plot_trajectories(panels: list[tuple[str, dict]], path: Path) -> None:
 
 def heldout_episodes(work: Path, row: dict) -> list[dict]:
     from lerobot_beac.dataset import load_episodes
-    from lerobot_beac.study.spec import DatasetSpec
+    from lerobot_beac.study.spec import heldout_key
 
-    heldout = DatasetSpec(row["heldout_episodes"], row["heldout_seed_start"], row["ft_noise_std"])
-    return load_episodes(Path(work) / "datasets" / heldout.key, f"local/{heldout.key}")
+    key = heldout_key(row)
+    return load_episodes(Path(work) / "datasets" / key, f"local/{key}")
 
 
 def teacher_forced(path: Path, episodes: list[dict]) -> list[dict]:
@@ -160,11 +160,12 @@ def teacher_forced(path: Path, episodes: list[dict]) -> list[dict]:
     return out
 
 
-def exploration_labels(mode: np.ndarray) -> np.ndarray:
-    """0 forward exploration, 1 backward exploration (lift, backward sweep, descent), 2 task-oriented."""
-    from lerobot_beac.exploration import ExplorationPolicy
+def exploration_labels(mode: np.ndarray, exploration: dict) -> np.ndarray:
+    """0 forward exploration, 1 backward exploration (lift, backward sweep, descent), 2 task-oriented,
+    for the sweep with parameters ``exploration`` (a checkpoint's ``config.exploration``)."""
+    from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
 
-    names = ExplorationPolicy().segment_names
+    names = ExplorationPolicy(SweepExplorationConfig.from_dict(exploration)).segment_names
     phase = np.concatenate([[0], np.cumsum(mode < 0.5)[:-1]])  # steps the exploration had before t
     labels = np.array([0 if names[p % len(names)] == "forward" else 1 for p in phase])
     return np.where(mode > 0.5, 2, labels)
@@ -260,7 +261,10 @@ def write_figures(out: Path, work: Path, seed: int | None = None, variant: str |
         if m in predictions
     ]
     if tsne_series:
-        labels = np.concatenate([exploration_labels(ep["mode"]) for ep in episodes])
+        from lerobot_beac.modeling_beac import BEACPolicy
+
+        exploration = BEACPolicy.from_pretrained(checkpoint(work, chosen[TSNE_METHODS[0]])).config.exploration
+        labels = np.concatenate([exploration_labels(ep["mode"], exploration) for ep in episodes])
         written.append(figures / "tsne.png")
         plot_tsne(tsne_series, labels, written[-1])
     return written

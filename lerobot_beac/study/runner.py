@@ -166,7 +166,8 @@ def eval_command(run: RunSpec, run_dir: Path, async_envs: bool = False) -> list[
         f"--eval.use_async_envs={cli_value(async_envs)}",
         f"--seed={run.eval.seed_start}",
         f"--output_dir={run_dir / 'eval'}",
-        *([f"--env.episode_length={run.eval.episode_length}"] if run.eval.episode_length else []),
+        *([f"--env.episode_length={run.eval_episode_length}"] if run.eval_episode_length else []),
+        *([f"--env.layout={json.dumps(run.dataset.layout)}"] if run.dataset.layout is not None else []),
     ]
 
 
@@ -270,6 +271,9 @@ def result_row(run: RunSpec, run_dir: Path, commands: dict, seconds: dict) -> di
         "k": run.setting("k"),
         "train_window": run.setting("train_window"),
         "policy_overrides": run.policy,
+        "dataset_key": run.dataset.key,
+        "heldout_key": run.heldout.key,
+        "task": run.dataset.variant_settings,
         "num_demos": run.dataset.num_demos,
         "ft_noise_std": run.dataset.ft_noise_std,
         "eval_ft_noise_std": run.eval_noise,

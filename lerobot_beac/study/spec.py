@@ -32,7 +32,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -46,23 +46,58 @@ class StudySpecError(ValueError):
 
 @dataclass(frozen=True)
 class DatasetSpec:
-    """Demonstrations recorded by beac-record: attempt j uses env seed ``seed + j``."""
+    """Demonstrations recorded by beac-record: attempt j uses env seed ``seed + j``.
+
+    ``layout``, ``exploration`` and ``max_episode_steps`` make a task variant (beac-record's
+    ``--layout``, ``--exploration``, ``--max-episode-steps``; e.g. ``gym_invisible_push.WIDE_REGION``);
+    None keeps the default task. The held-out demonstrations, the policy's exploration and the
+    evaluation env follow them.
+    """
 
     num_demos: int = 100
     seed: int = 0
     ft_noise_std: float = 0.0
+    layout: dict | None = None
+    exploration: dict | None = None
+    max_episode_steps: int | None = None
+
+    def __hash__(self) -> int:  # dict fields: hash the JSON form
+        return hash(json.dumps(asdict(self), sort_keys=True))
+
+    @property
+    def variant_settings(self) -> dict:
+        return {
+            name: getattr(self, name)
+            for name in ("layout", "exploration", "max_episode_steps")
+            if getattr(self, name) is not None
+        }
 
     @property
     def key(self) -> str:
         """Folder name, one per distinct dataset: runs that share settings share the recording."""
-        return f"demos{self.num_demos}_seed{self.seed}_noise{self.ft_noise_std:g}"
+        key = f"demos{self.num_demos}_seed{self.seed}_noise{self.ft_noise_std:g}"
+        if self.variant_settings:
+            blob = json.dumps(self.variant_settings, sort_keys=True)
+            key += "_task" + hashlib.sha256(blob.encode()).hexdigest()[:8]
+        return key
 
     def record_args(self) -> list[str]:
-        return [
+        args = [
             f"--num-episodes={self.num_demos}",
             f"--seed={self.seed}",
             f"--ft-noise-std={self.ft_noise_std:g}",
         ]
+        if self.layout is not None:
+            args.append(f"--layout={json.dumps(self.layout)}")
+        if self.exploration is not None:
+            args.append(f"--exploration={json.dumps(self.exploration)}")
+        if self.max_episode_steps is not None:
+            args.append(f"--max-episode-steps={self.max_episode_steps}")
+        return args
+
+    def heldout(self, num_demos: int, seed: int) -> DatasetSpec:
+        """Held-out demonstrations of the same task and sensor."""
+        return replace(self, num_demos=num_demos, seed=seed)
 
 
 @dataclass(frozen=True)
@@ -114,6 +149,11 @@ class RunSpec:
         }
         blob = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    @property
+    def eval_episode_length(self) -> int | None:
+        """The evaluation's step limit: the study's, else the task variant's, else the env's."""
+        return self.eval.episode_length or self.dataset.max_episode_steps
 
     @property
     def eval_noise(self) -> float:
@@ -209,9 +249,11 @@ class StudySpec:
             train = variant.get("train", {})
             _check_keys(train, {"steps", "batch_size", "policy"}, f"{vwhere}: train")
             dataset = _dataset(variant.get("dataset", {}), self.dataset, f"{vwhere}: dataset")
-            heldout = DatasetSpec(self.heldout.num_demos, self.heldout.seed, dataset.ft_noise_std)
+            heldout = dataset.heldout(self.heldout.num_demos, self.heldout.seed)
             evaluation = _eval(variant.get("eval", {}), self.eval, f"{vwhere}: eval")
-            policy = {**self.policy, **train.get("policy", {})}
+            # The policy runs the exploration the data was recorded with.
+            from_data = {"exploration": dataset.exploration} if dataset.exploration is not None else {}
+            policy = {**from_data, **self.policy, **train.get("policy", {})}
             for method in variant.get("methods", self.methods):
                 method_config = load_method(method, vwhere)
                 steps = train.get("steps", self.steps) or method_config.get("steps")
@@ -235,6 +277,14 @@ class StudySpec:
                         )
                     )
         return runs
+
+
+def heldout_key(row: dict) -> str:
+    """The held-out dataset's folder of a results row (rows before ``heldout_key`` was kept: the
+    default task's)."""
+    if "heldout_key" in row:
+        return row["heldout_key"]
+    return DatasetSpec(row["heldout_episodes"], row["heldout_seed_start"], row["ft_noise_std"]).key
 
 
 def load_method(method: str, where: str) -> dict:
