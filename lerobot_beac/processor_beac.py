@@ -15,6 +15,7 @@ passes them through unchanged.
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -34,7 +35,8 @@ from lerobot.processor import (
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_beac.configuration_beac import BEACConfig
-from lerobot_beac.dataset import load_episodes
+from lerobot_beac.dataset import load_episodes, recording_settings
+from lerobot_beac.exploration import SweepExplorationConfig
 from lerobot_beac.modeling_beac import EPISODE_PAD_KEY
 
 logger = logging.getLogger(__name__)
@@ -222,6 +224,21 @@ class BEACEpisodeWindowStep(ProcessorStep):
         return features  # per-frame feature shapes are unchanged; a time axis is added in training only
 
 
+def check_exploration_matches(config: BEACConfig, features: dict) -> None:
+    """Refuse to train a switching policy whose sweep differs from the one the data was recorded
+    with (beac-record keeps it with the dataset's features): at test time the policy would explore
+    differently from its demonstrations, and nothing else would notice."""
+    settings = recording_settings(features)
+    if settings is None or not config.use_mode_switching or config.exploration_table is not None:
+        return
+    recorded = SweepExplorationConfig.from_dict(settings["exploration"]).to_dict()
+    if SweepExplorationConfig.from_dict(config.exploration).to_dict() != recorded:
+        raise ValueError(
+            f"The policy's exploration {config.exploration} is not the one the dataset was recorded with "
+            f"({recorded}). Train with --policy.exploration='{json.dumps(recorded)}'."
+        )
+
+
 def make_beac_pre_post_processors(
     config: BEACConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -238,6 +255,8 @@ def make_beac_pre_post_processors(
     metadata that `make_policy` leaves on the config.
     """
     dataset_meta = dataset_meta or getattr(config, "_runtime_dataset_meta", None)
+    if dataset_meta is not None:
+        check_exploration_matches(config, dataset_meta.features)
     steps = make_default_policy_processor_steps(config, dataset_stats)
     windows = BEACEpisodeWindowStep(
         repo_id=getattr(dataset_meta, "repo_id", None),

@@ -184,3 +184,12 @@ def test_decoder_errors_add_up_to_the_decoder_losses(recorded_dataset, tmp_path)
         losses = policy.model.losses(batch[OBS_STATE], batch[ACTION], table.mode, valid.float())
     assert sum(errors.future_mse) == pytest.approx(losses["future"].item(), rel=1e-4)
     assert sum(errors.past_mse) == pytest.approx(losses["past"].item(), rel=1e-4)
+
+
+def test_training_refuses_a_sweep_other_than_the_recorded_one(recorded_dataset):
+    root, _ = recorded_dataset
+    with pytest.raises(ValueError, match="not the one the dataset was recorded with"):
+        _pipeline(root, exploration={"num_lanes": 5})
+    _pipeline(
+        root, exploration={"num_lanes": 5}, use_mode_switching=False, beta=0.0, gamma=0.0
+    )  # BC: no sweep
