@@ -1,3 +1,4 @@
+import hashlib
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on the CPU
@@ -9,6 +10,15 @@ import gym_invisible_push  # noqa: E402,F401  (registers the env)
 from lerobot_beac.recording import RecordingConfig, record_demonstrations  # noqa: E402
 
 REPO_ID = "local/invisible_push_test"
+
+
+def tree_digest(root) -> str:
+    """One hash of every file under ``root`` (names and bytes): "nothing was written" checks."""
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*")):
+        if path.is_file():
+            digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
+    return digest.hexdigest()
 
 
 @pytest.fixture

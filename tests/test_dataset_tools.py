@@ -6,7 +6,6 @@ delete_episodes goes through the real command line, on a recording of five episo
 merge through the functions the command line calls.
 """
 
-import hashlib
 import json
 import logging
 import os
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tree_digest
 from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets, split_dataset
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import OBS_STATE
@@ -43,14 +43,6 @@ def _edit(*args):
         [str(EDIT_DATASET), *args], capture_output=True, text=True, env={**os.environ, "HF_HUB_OFFLINE": "1"}
     )
     assert done.returncode == 0, done.stderr[-3000:]
-
-
-def _tree_digest(root):
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*")):
-        if path.is_file():
-            digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
-    return digest.hexdigest()
 
 
 def _seeds(episodes):
@@ -142,10 +134,10 @@ def test_resume_of_a_derived_dataset_continues_after_its_largest_seed(recorded, 
 
 
 def test_resume_of_a_derived_dataset_refuses_other_settings(deleted):
-    before = _tree_digest(deleted)
+    before = tree_digest(deleted)
     with pytest.raises(RecordingError, match="env_kwargs: dataset has"):
         _resume(deleted, 4, ft_noise_std=0.1)
-    assert _tree_digest(deleted) == before
+    assert tree_digest(deleted) == before
 
 
 def test_split_and_merge_keep_the_exact_replay(recorded, tmp_path):
@@ -168,11 +160,11 @@ def test_a_sidecar_that_does_not_describe_the_frames_is_refused(recorded, delete
     root = tmp_path / "copied_sidecar"
     shutil.copytree(deleted, root)
     shutil.copy(recorded[0] / RECORDING_INFO_PATH, root / RECORDING_INFO_PATH)  # the source's, 5 episodes
-    before = _tree_digest(root)
+    before = tree_digest(root)
     for attempt in (lambda: replay_dataset(root, REPO_ID), lambda: _resume(root, 6)):
         with pytest.raises(RecordingError, match="does not describe the episodes"):
             attempt()
-    assert _tree_digest(root) == before
+    assert tree_digest(root) == before
 
 
 def test_a_damaged_sidecar_beside_seeded_frames_says_it_can_be_removed(recorded, tmp_path):

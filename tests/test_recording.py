@@ -1,4 +1,3 @@
-import hashlib
 import json
 import os
 import re
@@ -12,6 +11,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import tree_digest
 from lerobot.datasets.io_utils import load_info
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_STATE
@@ -40,14 +40,6 @@ from lerobot_beac.scripts import record as record_cli
 from lerobot_beac.scripts.record import build_parser
 
 REPO_ID = "local/invisible_push_test"  # as in conftest's recorded_dataset
-
-
-def _tree_digest(root):
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*")):
-        if path.is_file():
-            digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
-    return digest.hexdigest()
 
 
 def test_dataset_round_trip(recorded_dataset):
@@ -105,20 +97,20 @@ def test_mode_label_is_windowed_like_observations(recorded_dataset):
 
 def test_existing_dataset_is_never_overwritten(recorded_dataset):
     root, _ = recorded_dataset
-    before = _tree_digest(root)
+    before = tree_digest(root)
     with pytest.raises(RecordingError, match="already exists.*--resume"):
         record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=8), progress=False)
-    assert _tree_digest(root) == before
+    assert tree_digest(root) == before
 
 
 def test_resume_refuses_other_settings(recorded_dataset):
     root, _ = recorded_dataset
-    before = _tree_digest(root)
+    before = tree_digest(root)
     with pytest.raises(RecordingError, match="seed: dataset has 0, this run has 5"):
         record_demonstrations(
             RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=8, seed=5, resume=True), progress=False
         )
-    assert _tree_digest(root) == before
+    assert tree_digest(root) == before
 
 
 def test_resume_without_a_dataset(tmp_path):
@@ -163,7 +155,7 @@ def _damaged_copy(recorded_dataset, tmp_path, damage):
 @pytest.mark.parametrize("damage", sorted(DAMAGES))
 def test_a_damaged_sidecar_is_named_and_nothing_is_written(recorded_dataset, tmp_path, damage):
     root, sidecar = _damaged_copy(recorded_dataset, tmp_path, damage)
-    before = _tree_digest(root)
+    before = tree_digest(root)
     for attempt in (
         lambda: record_demonstrations(
             RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=8, resume=True), progress=False
@@ -175,12 +167,12 @@ def test_a_damaged_sidecar_is_named_and_nothing_is_written(recorded_dataset, tmp
         message = str(err.value)
         assert str(sidecar) in message and "damaged" in message and "\n" not in message
         assert "episodes are intact" in message
-    assert _tree_digest(root) == before
+    assert tree_digest(root) == before
 
 
 def test_cli_a_damaged_sidecar_is_one_line_and_exit_2(recorded_dataset, tmp_path):
     root, sidecar = _damaged_copy(recorded_dataset, tmp_path, "cut short")
-    before = _tree_digest(root)
+    before = tree_digest(root)
     done = _cli("--repo-id", REPO_ID, "--root", str(root), "--num-episodes", "8", "--resume", "--no-progress")
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
@@ -188,7 +180,7 @@ def test_cli_a_damaged_sidecar_is_one_line_and_exit_2(recorded_dataset, tmp_path
     assert len(errors) == 1 and str(sidecar) in errors[0] and "damaged" in errors[0]
     args = ["--root", str(root), "--repo-id", REPO_ID, "--out-dir", str(tmp_path / "obs")]
     assert observability_cli.main(args) == 2
-    assert _tree_digest(root) == before
+    assert tree_digest(root) == before
 
 
 def test_bad_config():
@@ -417,10 +409,10 @@ def test_a_variant_replays_exactly_with_its_env(wide_dataset, monkeypatch):
 )
 def test_resume_of_a_variant_refuses_other_settings(wide_dataset, overrides, message):
     root, _ = wide_dataset
-    before = _tree_digest(root)
+    before = tree_digest(root)
     with pytest.raises(RecordingError, match=message):
         _wide(root, 3, resume=True, **overrides)
-    assert _tree_digest(root) == before
+    assert tree_digest(root) == before
 
 
 def test_resume_of_a_variant_equals_an_uninterrupted_run(wide_dataset, tmp_path):
