@@ -174,14 +174,27 @@ def _slug(name) -> str:
 
 
 def _provenance(rows: list[dict], out: Path) -> list[str]:
-    versions = sorted({json.dumps(r["versions"], sort_keys=True) for r in rows})
+    libraries = sorted(
+        {
+            ", ".join(f"{n} {v}" for n, v in sorted(r["versions"].items()) if n != "lerobot_policy_beac")
+            for r in rows
+        }
+    )
+    commits = sorted(
+        {
+            r["versions"].get("lerobot_policy_beac", "?")[:7]
+            + ("+" if "dirty" in r["versions"].get("lerobot_policy_beac", "") else "")
+            for r in rows
+        }
+    )
     seconds = sum(r["train_seconds"] + r["eval_seconds"] for r in rows)
     first, last = min(r["finished_at"] for r in rows), max(r["finished_at"] for r in rows)
     lines = [
         f"{len(rows)} runs, from `results.jsonl`; lerobot-train + lerobot-eval time "
         f"{seconds / 60:.0f} min in all; runs finished between {first} and {last}.",
         "",
-        "Versions: " + "; ".join(f"`{v}`" for v in versions),
+        "Versions: " + "; ".join(libraries) + f"; project commits {', '.join(commits)} "
+        "(+: with uncommitted changes; each row's `versions` says which).",
         "",
         "Success: lerobot-eval on held-out env seeds; ± is the std over training seeds (ddof 0, as the "
         "paper); the 95% CI is Wilson's over all episodes pooled. Mode accuracy and action loss: "
