@@ -184,11 +184,14 @@ def plot_mode_over_time(
                 range(len(episodes[col]["mode"])),
                 episodes[col]["mode"],
                 where="post",
-                color="k",
-                lw=1.2,
+                color="0.65",
+                lw=3.5,  # wide and grey, so that the prediction drawn over it stays visible
                 label="demonstrated c_t",
             )
-            ax.plot(predictions[col]["mode_prob"], color="tab:orange", lw=1.2, label="predicted P(c_t = 1)")
+            prob = predictions[col]["mode_prob"]  # drawn as steps too: the values are per step t
+            ax.step(
+                range(len(prob)), prob, where="post", color="tab:orange", lw=1.2, label="predicted P(c_t = 1)"
+            )
             ax.set_ylim(-0.05, 1.05)
             ax.tick_params(labelsize=6)
             if col == 0:
