@@ -7,15 +7,17 @@ advance from the same seeded generator; an episode that ends is reset inside the
 two envs, so that slow phases of a shared machine hit both; the figures are medians.
 Target (issue): InvisiblePush-v0 at >= 0.75x FetchPush-v4's steps/s.
 
-    python benchmarks/env_speed.py [--steps 2000] [--repeats 5] [--profile]
+    python benchmarks/env_speed.py [--steps 2000] [--repeats 5] [--profile] [--out docs/figures/env_speed.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -52,6 +54,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="measurements of each env, interleaved")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--profile", action="store_true", help="also cProfile InvisiblePush-v0's loop")
+    parser.add_argument("--out", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args()
 
     envs = {FETCH_ID: gym.make(FETCH_ID), ENV_ID: gym.make(ENV_ID)}
@@ -84,6 +87,9 @@ def main() -> None:
         f"{args.steps} random-action steps x {args.repeats} repeats (median): {FETCH_ID} {fetch:.0f} steps/s, "
         f"{ENV_ID} {ours:.0f} steps/s; ratio {ours / fetch:.2f}x (target >= {TARGET_RATIO}x)"
     )
+    if args.out:
+        figures = {"steps": args.steps, "repeats": args.repeats, "steps_per_s": rates, "ratio": ours / fetch}
+        args.out.write_text(json.dumps(figures, indent=2) + "\n")
 
 
 if __name__ == "__main__":
