@@ -226,3 +226,14 @@ def test_runs_with_the_same_settings_train_once_and_failures_are_retried(tmp_pat
     assert calls == ["a/bc/seed1"]  # only the failed settings are retried
     assert (summary.finished, summary.already_done, summary.failed) == (2, 4, 0)
     assert len(read_rows(paths.results)) == 6
+
+
+@pytest.mark.parametrize("name", ["paper", "normalization"])
+def test_committed_results_still_match_their_study_files(name):
+    """A change to how runs are identified must not orphan the committed results (a rerun of the
+    study would then train everything again)."""
+    from lerobot_beac.study.runner import StudyPaths, pending_runs
+
+    paths = StudyPaths(out=REPO / "docs" / "study" / name, work=REPO / "outputs" / "unused")
+    todo, done = pending_runs(StudySpec.load(STUDIES / f"{name}.json"), paths)
+    assert todo == [] and done > 0

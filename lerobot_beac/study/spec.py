@@ -141,6 +141,10 @@ class RunSpec:
         fields = asdict(self)
         for label in ("study", "variant", "axis", "value"):
             fields.pop(label)
+        for name in ("dataset", "heldout"):  # a task variant's settings count only when set, so
+            fields[name] = {
+                k: v for k, v in fields[name].items() if v is not None
+            }  # older runs keep their hash
         # The policy as trained: a study's override and the same value in the method file are one setting.
         method_config = fields.pop("method_config")
         fields["train_config"] = {
