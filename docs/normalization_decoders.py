@@ -106,7 +106,10 @@ def main() -> None:
     args = parser.parse_args()
     _, rows = load(args.out)
     row = rows[0]
-    key = row.get("dataset_key") or DatasetSpec(row["num_demos"], row["demo_seed_start"], row["ft_noise_std"]).key
+    key = (
+        row.get("dataset_key")
+        or DatasetSpec(row["num_demos"], row["demo_seed_start"], row["ft_noise_std"]).key
+    )
     data = data_table(args.work / "datasets" / key, f"local/{key}")
     decoders = decoder_table(rows, args.work)
     (args.out / "decoders.json").write_text(json.dumps({"data": data, "decoders": decoders}, indent=2) + "\n")
