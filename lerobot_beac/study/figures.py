@@ -29,15 +29,9 @@ TSNE_METHODS = ("ours", "bc_w_switch")
 
 
 def checkpoint(work: Path, row: dict) -> Path:
-    return (
-        Path(work)
-        / "runs"
-        / f"{row['method']}-seed{row['seed']}-{row['run_hash']}"
-        / "train"
-        / "checkpoints"
-        / "last"
-        / "pretrained_model"
-    )
+    from lerobot_beac.study.runner import CHECKPOINT, StudyPaths
+
+    return StudyPaths(out=Path(), work=Path(work)).run_dir(row) / CHECKPOINT
 
 
 def load_policy(path: Path):

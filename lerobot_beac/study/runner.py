@@ -79,9 +79,15 @@ class StudyPaths:
     def dataset(self, spec: DatasetSpec) -> Path:
         return self.work / "datasets" / spec.key
 
-    def run_dir(self, run: RunSpec) -> Path:
-        """Keyed by the settings' hash, so that studies sharing ``work`` share identical runs."""
-        return self.work / "runs" / f"{run.method}-seed{run.seed}-{run.run_hash}"
+    def run_dir(self, run: RunSpec | dict) -> Path:
+        """Keyed by the settings' hash, so that studies sharing ``work`` share identical runs
+        (``run``: a `RunSpec`, or a results row, which has the same three fields)."""
+        method, seed, run_hash = (
+            (run["method"], run["seed"], run["run_hash"])
+            if isinstance(run, dict)
+            else (run.method, run.seed, run.run_hash)
+        )
+        return self.work / "runs" / f"{method}-seed{seed}-{run_hash}"
 
 
 # ---------------------------------------------------------------------------- subprocesses
