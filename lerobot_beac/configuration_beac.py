@@ -164,7 +164,8 @@ class BEACConfig(PreTrainedConfig):
 
     @property
     def min_episode_length(self) -> int:
-        """Shortest episode the losses can use: the decoders need t+k or t-k inside it."""
+        """Shortest episode with a target for the decoders (t+k or t-k inside it); shorter
+        episodes train the heads only, and a dataset with none this long is refused."""
         return self.k + 1 if (self.uses_future or self.uses_past) else 1
 
     # ------------------------------------------------------------------ LeRobot contract

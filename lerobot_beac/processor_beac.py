@@ -78,7 +78,8 @@ class EpisodeTable:
         cls, repo_id: str | None, root: str, mode_key: str | None, min_length: int, k: int
     ) -> EpisodeTable:
         """Load and check a dataset: the label ``mode_key`` (None: not needed) must be 0/1, and
-        episodes must have at least ``min_length`` frames (the k-step decoders need t+k or t-k)."""
+        some episode must have at least ``min_length`` frames (the k-step decoders need t+k or
+        t-k); shorter ones are kept, with a warning, and only the masks see the difference."""
         episodes = load_episodes(root, repo_id, OBS_STATE, mode_key)
         if not episodes:
             raise ValueError(f"The dataset at {root} has no episodes.")
@@ -90,11 +91,26 @@ class EpisodeTable:
                     f"action); found the values {labels[:10].tolist()}."
                 )
         short = [i for i, ep in enumerate(episodes) if len(ep["state"]) < min_length]
-        if short:
+        if len(short) == len(episodes):
             raise ValueError(
-                f"Episodes {short[:10]}{'...' if len(short) > 10 else ''} of {root} have fewer than "
-                f"{min_length} frames, too short for the k = {k} step future/past regularisers. "
-                "Drop them with --dataset.episodes, or lower --policy.k."
+                f"Every episode of {root} has fewer than {min_length} frames (the longest has "
+                f"{max(len(ep['state']) for ep in episodes)}), too short for the k = {k} step future/past "
+                "regularisers: they would have nothing to learn from. Lower --policy.k, or turn them off "
+                "(--policy.beta=0 --policy.gamma=0)."
+            )
+        if short:
+            # Their o_{t+k} / o_{t-k} lie outside the episode, so the masks leave them out of
+            # L_future and L_past; they still train L_action and L_mode.
+            logger.warning(
+                "BEAC: %d of %d episodes of %s have fewer than %d frames (episodes %s%s); they train the "
+                "action and mode heads but have no k = %d step targets for the future/past decoders.",
+                len(short),
+                len(episodes),
+                root,
+                min_length,
+                short[:10],
+                "..." if len(short) > 10 else "",
+                k,
             )
         return cls(episodes)
 
@@ -145,7 +161,8 @@ class BEACEpisodeWindowStep(ProcessorStep):
     Attributes:
         repo_id, root: the training dataset (recorded in the checkpoint, for ``--resume``).
         mode_key: the mode label to carry along (None for the BC variants, which ignore it).
-        min_episode_length, k: episodes must be this long for the k-step decoders (checked on load).
+        min_episode_length, k: the k-step decoders need episodes this long (checked on load: shorter ones
+            train the heads only, with a warning; a dataset with none this long is refused).
         window: None for whole episodes; L for L-step windows (`BEACConfig.train_window`).
     """
 

@@ -1,5 +1,7 @@
 """BEAC's training data path: whole episodes from LeRobot's loader, with the label intact."""
 
+import logging
+
 import numpy as np
 import pytest
 import torch
@@ -120,7 +122,7 @@ def test_any_dataset_with_a_label_real_robot_layout(synthetic_dataset):
     [
         ({"with_mode": False}, {}, "no mode label feature 'observation.mode'"),
         ({"labels": (0.0, 2.0)}, {}, r"must be 0 \(exploration policy\) or 1"),
-        ({"lengths": (30, 8, 40)}, {"k": 10}, r"Episodes \[1\].*fewer than 11 frames"),
+        ({"lengths": (8, 9, 10)}, {"k": 10}, r"Every episode .* fewer than 11 frames \(the longest has 10\)"),
     ],
 )
 def test_bad_datasets_give_clear_errors(synthetic_dataset, dataset_kwargs, policy_kwargs, message):
@@ -128,6 +130,24 @@ def test_bad_datasets_give_clear_errors(synthetic_dataset, dataset_kwargs, polic
     dataset, _, preprocessor, _ = _pipeline(root, "local/synthetic", **policy_kwargs)
     with pytest.raises(ValueError, match=message):
         preprocessor(_batch(dataset, [0, 1]))
+
+
+def test_episodes_shorter_than_k_train_the_heads_only(synthetic_dataset, caplog):
+    """An episode with no o_{t+k} / o_{t-k} inside it is kept (warned about): the masks leave it
+    out of L_future and L_past, and it still trains L_action and L_mode."""
+    root = synthetic_dataset(lengths=(30, 8, 40))
+    dataset, policy, preprocessor, _ = _pipeline(root, "local/synthetic", k=10)
+    with caplog.at_level(logging.WARNING):
+        short = preprocessor(_batch(dataset, [30]))  # a frame of the 8-frame episode
+    assert "1 of 3 episodes" in caplog.text and "fewer than 11 frames (episodes [1])" in caplog.text
+    assert short[OBS_STATE].shape[1] == 8
+    _, info = policy.forward(short)
+    assert info["loss_future"] == 0.0 and info["loss_past"] == 0.0
+    assert info["loss_action"] > 0.0 and info["loss_mode"] > 0.0
+    mixed = preprocessor(_batch(dataset, [0, 30]))
+    loss, info = policy.forward(mixed)
+    assert torch.isfinite(loss) and info["loss_future"] > 0.0 and info["loss_past"] > 0.0
+    loss.backward()
 
 
 def test_bc_variants_train_without_a_label(synthetic_dataset):
