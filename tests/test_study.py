@@ -237,3 +237,26 @@ def test_committed_results_still_match_their_study_files(name):
     paths = StudyPaths(out=REPO / "docs" / "study" / name, work=REPO / "outputs" / "unused")
     todo, done = pending_runs(StudySpec.load(STUDIES / f"{name}.json"), paths)
     assert todo == [] and done > 0
+
+
+def test_report_shows_the_papers_columns_that_the_study_file_gives(tmp_path):
+    """Table 3's three paper columns come together; Table 4's training time only where given.
+    The report is built from results.jsonl and study.json alone, byte for byte the same twice."""
+    from lerobot_beac.study.report import write_report
+
+    rows = [
+        r for r in read_rows(REPO / "docs" / "study" / "paper" / "results.jsonl") if r["method"] == "ours"
+    ]
+    for row in rows:
+        append_row(tmp_path / "results.jsonl", row)
+    study = {"name": "t", "methods": ["ours"], "paper": {"base": {"ours": {"success": [88, 7.5]}}}}
+    (tmp_path / "study.json").write_text(json.dumps(study))
+    table = write_report(tmp_path).read_text()
+    assert "| paper: success % | paper: mode acc. % | paper: action loss [1e-5] |\n" in table
+    assert "| 88 ± 7.5 | -- | -- |\n" in table and "paper: train s" not in table
+
+    study["paper"]["base"]["ours"]["train_seconds"] = 2877
+    (tmp_path / "study.json").write_text(json.dumps(study))
+    first = write_report(tmp_path).read_text()
+    assert "| paper: action loss [1e-5] | paper: train s |\n" in first and "| -- | 2877 |\n" in first
+    assert write_report(tmp_path).read_text() == first

@@ -100,11 +100,21 @@ def grouped(rows: list[dict], *keys) -> dict:
     return groups
 
 
+# The paper's columns a study file may give per method: (key, header, digits).
+PAPER_COLUMNS = [
+    ("success", "paper: success %", 0),
+    ("mode_accuracy", "paper: mode acc. %", 2),
+    ("action_loss", "paper: action loss [1e-5]", 2),
+    ("train_seconds", "paper: train s", None),
+]
+
+
 def method_table(rows: list[dict], paper: dict) -> list[str]:
-    with_paper = any(r["method"] in paper for r in rows)
+    given = {key for method in dict.fromkeys(r["method"] for r in rows) for key in paper.get(method, {})}
+    # success, mode accuracy and action loss together (Table 3's columns), train time where given.
+    columns = [c for c in PAPER_COLUMNS if given and (c[0] != "train_seconds" or c[0] in given)]
     header = "| method | seeds | success % (mean ± std) | 95% CI, all episodes | mode acc. % | action loss, task frames [1e-5] | action loss, all frames [1e-5] | train s |"
-    if with_paper:
-        header += " paper: success % | paper: mode acc. % | paper: action loss [1e-5] |"
+    header += "".join(f" {title} |" for _, title, _ in columns)
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
     for (method,), group in grouped(rows, "method").items():
         wins = sum(sum(r["successes"]) for r in group)
@@ -120,20 +130,18 @@ def method_table(rows: list[dict], paper: dict) -> list[str]:
             mean_std_precise([r["action_loss_all"] for r in group], LOSS_SCALE),
             f"{np.mean([r['train_seconds'] for r in group]):.0f}",
         ]
-        if with_paper:
-            ref = paper.get(method, {})
-            cells += [
-                _paper(ref.get("success"), 0),
-                _paper(ref.get("mode_accuracy"), 2),
-                _paper(ref.get("action_loss"), 2),
-            ]
+        ref = paper.get(method, {})
+        cells += [_paper(ref.get(key), digits) for key, _, digits in columns]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
-def _paper(value, digits: int) -> str:
+def _paper(value, digits: int | None) -> str:
+    """A paper figure: [mean, std] to ``digits`` decimals, or a single number as it is."""
     if value is None:
         return "--"
+    if digits is None:
+        return f"{value:g}"
     mean, std = value
     return f"{mean:.{digits}f} ± {std:.{digits if digits else 1}f}"
 
