@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lerobot_beac.study.results import append_row, read_rows
@@ -260,3 +261,34 @@ def test_report_shows_the_papers_columns_that_the_study_file_gives(tmp_path):
     first = write_report(tmp_path).read_text()
     assert "| paper: action loss [1e-5] | paper: train s |\n" in first and "| -- | 2877 |\n" in first
     assert write_report(tmp_path).read_text() == first
+
+
+def test_report_tabulates_each_axis_with_the_papers_figures(tmp_path):
+    """One table per axis: methods by axis values, as Table 4 (here from two fake k values)."""
+    from lerobot_beac.study.report import write_report
+
+    rows = [
+        r for r in read_rows(REPO / "docs" / "study" / "paper" / "results.jsonl") if r["method"] == "ours"
+    ]
+    for i, row in enumerate(rows):
+        k = 3 if i < 2 else 10
+        append_row(
+            tmp_path / "results.jsonl",
+            {**row, "variant": f"k={k}", "axis": "k", "value": k, "run_id": str(i)},
+        )
+    study = {
+        "name": "t",
+        "methods": ["ours"],
+        "variants": [{"name": "k=3"}, {"name": "k=10"}],
+        "paper": {"k=10": {"ours": {"success": [88, 7.5]}}},
+    }
+    (tmp_path / "study.json").write_text(json.dumps(study))
+    report = write_report(tmp_path).read_text()
+    k3 = [r["pc_success"] for r in rows[:2]]
+    k10 = [r["pc_success"] for r in rows[2:]]
+    assert "Success % (mean ± std over seeds; the paper's in parentheses):" in report
+    assert "| method | 3 | 10 |\n" in report
+    assert (
+        f"| Ours | {np.mean(k3):.1f} ± {np.std(k3):.1f} | {np.mean(k10):.1f} ± {np.std(k10):.1f} (88 ± 7.5) |\n"
+        in report
+    )

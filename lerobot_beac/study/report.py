@@ -136,6 +136,24 @@ def method_table(rows: list[dict], paper: dict) -> list[str]:
     return lines
 
 
+def axis_table(rows: list[dict], study: dict) -> list[str]:
+    """Success per method (rows) and axis value (columns), mean ± std over seeds (Table 4's
+    layout); the paper's figure in parentheses where the study file gives one."""
+    paper = study.get("paper", {})
+    variant_of = {r["value"]: r["variant"] for r in rows}
+    values = list(dict.fromkeys(r["value"] for r in rows))
+    lines = ["| method | " + " | ".join(str(v) for v in values) + " |", "|" + "---|" * (len(values) + 1)]
+    for (method,), group in grouped(rows, "method").items():
+        by_value = grouped(group, "value")
+        cells = [method_name(method)]
+        for value in values:
+            cell = mean_std([r["pc_success"] for r in by_value.get((value,), [])])
+            ref = paper.get(variant_of[value], {}).get(method, {}).get("success")
+            cells.append(cell + (f" ({_paper(ref, 0)})" if ref else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _paper(value, digits: int | None) -> str:
     """A paper figure: [mean, std] to ``digits`` decimals, or a single number as it is."""
     if value is None:
@@ -169,7 +187,10 @@ def write_report(out: Path) -> Path:
     for axis in axes:
         figure = figures / f"axis_{_slug(axis)}.png"
         plot_axis([r for r in rows if r["axis"] == axis], axis, figure)
-        lines += [f"## Axis `{axis}`", "", f"![success against {axis}](figures/{figure.name})", ""]
+        table = axis_table([r for r in rows if r["axis"] == axis], study)
+        legend = "; the paper's in parentheses" if any("(" in line for line in table[2:]) else ""
+        lines += [f"## Axis `{axis}`", "", f"Success % (mean ± std over seeds{legend}):", "", *table]
+        lines += ["", f"![success against {axis}](figures/{figure.name})", ""]
 
     report = out / "report.md"
     report.write_text("\n".join(lines).rstrip() + "\n")
