@@ -58,7 +58,8 @@ class BEACConfig(PreTrainedConfig):
 
     Losses, L_total = L_action + alpha L_mode + beta L_future + gamma L_past:
         k: horizon of the future and past decoders, G_eta(b_t, a_{t:t+k-1}) -> o_{t+k} and
-            G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}. Episodes must be longer than k.
+            G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}. Episodes of k frames or fewer train the heads
+            only (they have no target for the decoders).
         alpha: weight of the mode loss L_mode (binary cross-entropy).
         beta: weight of the future regulariser L_future; 0 removes the future decoder.
         gamma: weight of the past regulariser L_past; 0 removes the past decoder.
