@@ -24,6 +24,7 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from lerobot_beac.belief_encoders import BELIEF_ENCODERS
 from lerobot_beac.dataset import MODE_KEY
 from lerobot_beac.exploration import SweepExplorationConfig
 
@@ -64,8 +65,14 @@ class BEACConfig(PreTrainedConfig):
         beta: weight of the future regulariser L_future; 0 removes the future decoder.
         gamma: weight of the past regulariser L_past; 0 removes the past decoder.
 
+    Belief encoder B_phi (`lerobot_beac.belief_encoders`):
+        belief_encoder: "lstm" (the paper's), "gru", or "transformer" (causal, sliding-window
+            attention over the last ``transformer_context`` steps, relative position biases,
+            ``transformer_layers`` pre-norm blocks of ``transformer_heads`` heads; its cost per
+            step at inference stays bounded however long the episode).
+
     Sizes:
-        belief_dim: size of the LSTM state b_t.
+        belief_dim: size of b_t (the LSTM/GRU state, the Transformer's width).
         hidden_dim: width of the hidden layers of every MLP (mode head: 1 layer, action head:
             2 layers, decoders: 1 layer).
 
@@ -100,6 +107,11 @@ class BEACConfig(PreTrainedConfig):
     alpha: float = 1.0
     beta: float = 1.0
     gamma: float = 1.0
+    # Belief encoder.
+    belief_encoder: str = "lstm"
+    transformer_layers: int = 2
+    transformer_heads: int = 4
+    transformer_context: int = 32
     # Network sizes.
     belief_dim: int = 64
     hidden_dim: int = 64
@@ -136,6 +148,19 @@ class BEACConfig(PreTrainedConfig):
                 "The future/past regularisers act on the belief state: with use_belief=false set "
                 f"beta=0 and gamma=0 (got beta={self.beta}, gamma={self.gamma})."
             )
+        if self.belief_encoder not in BELIEF_ENCODERS:
+            raise invalid(
+                f"belief_encoder must be one of {', '.join(BELIEF_ENCODERS)}, got {self.belief_encoder!r}."
+            )
+        if self.belief_encoder == "transformer":
+            for name in ("transformer_layers", "transformer_heads", "transformer_context"):
+                if getattr(self, name) < 1:
+                    raise invalid(f"{name} must be >= 1, got {getattr(self, name)}.")
+            if self.belief_dim % self.transformer_heads:
+                raise invalid(
+                    f"belief_dim ({self.belief_dim}) must be a multiple of transformer_heads "
+                    f"({self.transformer_heads}): each head gets belief_dim / heads channels."
+                )
         if not 0.0 < self.mode_threshold < 1.0:
             raise invalid(f"mode_threshold must be in (0, 1), got {self.mode_threshold}.")
         try:

@@ -20,6 +20,7 @@ from lerobot.processor import NormalizerProcessorStep, TransitionKey, create_tra
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
+from lerobot_beac.belief_encoders import make_belief_encoder
 from lerobot_beac.configuration_beac import BEACConfig
 from lerobot_beac.exploration import ExplorationPolicy
 
@@ -60,9 +61,16 @@ class BEAC(nn.Module):
         super().__init__()
         self.config = config
         k, h = config.k, config.hidden_dim
-        # B_phi(b_t | o_{<=t}, a_{<t}): at step t the LSTM reads (o_t, a_{t-1}).
+        # B_phi(b_t | o_{<=t}, a_{<t}): at step t the encoder (the paper's LSTM by default) reads (o_t, a_{t-1}).
         if config.use_belief:
-            self.belief_encoder = nn.LSTM(obs_dim + action_dim, config.belief_dim, batch_first=True)
+            self.belief_encoder = make_belief_encoder(
+                config.belief_encoder,
+                obs_dim + action_dim,
+                config.belief_dim,
+                n_layers=config.transformer_layers,
+                n_heads=config.transformer_heads,
+                context_length=config.transformer_context,
+            )
             belief_dim = config.belief_dim
         else:  # BC, BC w/ switch: the heads read o_t itself.
             self.belief_encoder = None
@@ -184,7 +192,7 @@ class BEACPolicy(PreTrainedPolicy):
 
     def reset(self):
         """Clear the per-episode inference state of every batch element."""
-        self._belief_state = None  # LSTM (h, c), each (1, B, H)
+        self._belief_state = None  # the encoder's state: LSTM (h, c), GRU h, Transformer K/V cache
         self._prev_action = None  # a_{t-1}, (B, A), normalised
         self._phase = None  # exploration phase, (B,) long: advances only where c_t = 0
         self.last_mode = None  # c_t chosen at the last step, (B,) long (for analysis)
