@@ -7,6 +7,14 @@ reported. An interrupted run (Ctrl-C, SIGTERM) finalizes the episodes saved so f
 again with ``resume=True`` continues with the next seed until the dataset holds
 ``num_episodes`` episodes.
 
+Recording is durable (`lerobot_beac.durable`): every saved episode is on disk in complete files,
+and the sidecar is rewritten (atomically) after every attempt, so a hard kill (SIGKILL, power
+loss, OOM) loses at most the episode in progress. A kill inside the few milliseconds of saving an
+episode, or one of a recorder without durability, leaves files LeRobot cannot read; ``resume``
+repairs such a dataset first (`durable.repair`: back to its complete episodes, a backup of every
+file it changes) and brings the sidecar in line with it, so that the seeds continue where the
+kept episodes end. Without ``resume`` such a dataset is reported in one line that names the fix.
+
 Where the recording is described, and why twice:
 
 * ``meta/beac_recording.json`` (`RecordingInfo`), the full record: the first seed, every
@@ -33,7 +41,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import threading
 import time
@@ -51,6 +58,7 @@ from tqdm import tqdm
 
 from gym_invisible_push import ENV_ID, MAX_EPISODE_STEPS, TASK_DESCRIPTION
 from gym_invisible_push.layout import resolve_layout
+from lerobot_beac import durable
 from lerobot_beac.dataset import (
     FPS,
     MODE_KEY,
@@ -102,6 +110,9 @@ class RecordingConfig:
         exploration: overrides of the sweep's parameters (`SweepExplorationConfig` fields), e.g.
             ``{"num_lanes": 5, "sweep_length": 0.44}``; None: the default pattern.
         max_episode_steps: the env's step limit (truncation); None: the registered 200.
+        durable: make every saved episode durable (`lerobot_beac.durable`); False leaves LeRobot's
+            own buffering, under which a hard kill makes the whole dataset unreadable (kept for
+            ``benchmarks/record_speed.py``, which measures what durability costs).
 
     The last three are kept in the recording's settings (`env_kwargs`, `exploration`), so that
     a resume must use them and a replay rebuilds the same env. Values at their defaults add
@@ -120,6 +131,7 @@ class RecordingConfig:
     layout: dict | None = None
     exploration: dict | None = None
     max_episode_steps: int | None = None
+    durable: bool = True
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -229,10 +241,8 @@ class RecordingInfo:
         return {name: getattr(self, name) for name in _SETTINGS_FIELDS}
 
     def save(self, root: Path) -> None:
-        path = Path(root) / RECORDING_INFO_PATH
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(asdict(self), indent=2))
-        os.replace(tmp, path)  # atomic: an interruption never leaves a half-written file
+        # atomic and synced: an interruption never leaves a half-written file
+        durable.write_atomically(Path(root) / RECORDING_INFO_PATH, json.dumps(asdict(self), indent=2))
 
 
 # What `RecordingInfo.load` accepts, field by field (JSON types: no tuples, bool is not an int).
@@ -313,6 +323,12 @@ def read_recording(root: Path, repo_id: str) -> tuple[RecordingInfo, bool]:
     root = Path(root)
     if not (root / INFO_PATH).is_file():
         raise RecordingError(f"No LeRobotDataset at {root} (it has no {INFO_PATH}).")
+    damage = _inspect(root)
+    if damage is not None:
+        raise RecordingError(
+            f"{damage.describe()}. Run beac-record with the arguments it was recorded with and --resume "
+            "to repair it (the files it takes out are kept in a folder beside it) and go on recording."
+        )
     dataset_info = load_info(root)
     has_seeds = SEED_KEY in dataset_info.features
     if (root / RECORDING_INFO_PATH).exists():
@@ -371,7 +387,8 @@ def _check_sidecar_describes(info: RecordingInfo, root: Path, total_episodes: in
     if len(listed) != total_episodes:
         raise RecordingError(
             f"Cannot use {root}: its metadata lists {total_episodes} episodes but {RECORDING_INFO_PATH} "
-            f"lists {len(listed)} (was a recording killed without finalizing?). Record into a new --root."
+            f"lists {len(listed)} (was a recording killed between saving an episode and that file?). "
+            "beac-record --resume, with the arguments it was recorded with, brings the file up to date."
         )
 
 
@@ -444,6 +461,13 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
     """The dataset to record into, its recording info, and whether it is derived (no sidecar)."""
     exists = cfg.root.exists() and any(cfg.root.iterdir())
     if exists and not cfg.resume:
+        damage = _inspect(cfg.root) if (cfg.root / INFO_PATH).is_file() else None
+        if damage is not None:
+            raise RecordingError(
+                f"{damage.describe()}. Run the same command with --resume to repair it (the files it takes "
+                "out are kept in a folder beside it) and go on recording, or choose another --root. "
+                "Nothing was written."
+            )
         raise RecordingError(
             f"A dataset already exists at {cfg.root}. Pass --resume to add episodes to it, "
             "or choose another --root. Nothing was written."
@@ -453,6 +477,11 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
             raise RecordingError(f"Nothing to resume: no dataset at {cfg.root}. Drop --resume to create one.")
         return (*_create_dataset(cfg, env_kwargs), False)
 
+    damage = _inspect(cfg.root)
+    if damage is not None:
+        _check_settings_before_repair(cfg, damage, env_kwargs)
+        logger.warning("%s", durable.repair(cfg.root))
+    _catch_up_sidecar(cfg.root, cfg.repo_id, repaired=damage is not None)
     info, derived = read_recording(cfg.root, cfg.repo_id)
     _check_same_settings(cfg, info, env_kwargs, derived)
     missing = set(invisible_push_features()) - set(load_info(cfg.root).features)
@@ -469,6 +498,88 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
         )
     dataset = LeRobotDataset.resume(repo_id=cfg.repo_id, root=cfg.root, video_backend=VIDEO_BACKEND)
     return dataset, info, derived
+
+
+def _inspect(root: Path) -> durable.Damage | None:
+    """`durable.inspect`, with damage it cannot repair as a `RecordingError`."""
+    try:
+        return durable.inspect(root)
+    except ValueError as err:
+        raise RecordingError(f"Cannot use {root}: {err}") from None
+
+
+def _check_settings_before_repair(cfg: RecordingConfig, damage: durable.Damage, env_kwargs: dict) -> None:
+    """Refuse a resume with other settings before `durable.repair` changes anything."""
+    if (cfg.root / RECORDING_INFO_PATH).exists():
+        _check_same_settings(cfg, RecordingInfo.load(cfg.root), env_kwargs, derived=False)
+        return
+    settings = recording_settings(damage.info["features"])
+    if settings is None or _settings_problem(settings):
+        raise RecordingError(_nothing_says_how(cfg.root, DatasetInfo.from_dict(damage.info)))
+    info = RecordingInfo(seed=cfg.seed, **{name: settings[name] for name in _SETTINGS_FIELDS})
+    _check_same_settings(cfg, info, env_kwargs, derived=True)
+
+
+def _catch_up_sidecar(root: Path, repo_id: str, repaired: bool) -> None:
+    """Bring the sidecar in line with the episodes the dataset holds, after a kill.
+
+    It is rewritten after every attempt, once the episode is durable; a kill in between leaves
+    one episode it does not list yet (added here, from the seed and labels its frames carry, or
+    from the attempt count in datasets without seeds). A ``repaired`` dataset may also have lost
+    episodes it lists: they are removed, and the next attempt goes back to the first dropped seed,
+    so that the seeds continue as in an uninterrupted recording. A sidecar whose episodes are
+    not the dataset's first ones is left alone, for `read_recording` to refuse.
+    """
+    if not (root / RECORDING_INFO_PATH).exists():
+        return  # a derived dataset: described by its frames alone
+    info = RecordingInfo.load(root)
+    total = load_info(root).total_episodes
+    listed = len(info.episodes)
+    if total == listed or (total < listed and not repaired):
+        return
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND) if total else None
+    seeds = episode_seeds(dataset) if dataset is not None else None
+    if seeds is not None and seeds[: min(total, listed)] != [e["seed"] for e in info.episodes[:total]]:
+        return
+    if total < listed:
+        first_lost = info.episodes[total]["seed"]
+        info.episodes = info.episodes[:total]
+        info.attempts = first_lost - info.seed
+        info.failed_seeds = [seed for seed in info.failed_seeds if seed < first_lost]
+        logger.warning(
+            "%s listed %d episodes that are no longer in the dataset; the recording goes on from seed %d.",
+            root / RECORDING_INFO_PATH,
+            listed - total,
+            first_lost,
+        )
+    else:
+        next_seed = info.seed + info.attempts
+        new = seeds[listed:] if seeds is not None else ([next_seed] if total == listed + 1 else None)
+        if new is None or new != sorted(set(new)) or new[0] < next_seed:
+            raise RecordingError(
+                f"Cannot resume {root}: it holds {total} episodes, {RECORDING_INFO_PATH} lists {listed}, and "
+                f"the seeds of the others ({new}) are not the attempts after seed {next_seed - 1}. Record "
+                "into a new --root."
+            )
+        modes = dataset.hf_dataset.select_columns([MODE_KEY]).with_format("numpy")[:][MODE_KEY].reshape(-1)
+        for index, seed in zip(range(listed, total), new, strict=True):
+            episode = dataset.meta.episodes[index]
+            labels = modes[int(episode["dataset_from_index"]) : int(episode["dataset_to_index"])]
+            switch = np.flatnonzero(labels == 1)
+            info.failed_seeds += list(range(info.seed + info.attempts, seed))
+            info.attempts = seed - info.seed + 1
+            info.episodes.append(
+                {
+                    "episode_index": index,
+                    "seed": seed,
+                    "frames": int(episode["length"]),
+                    "switch_step": int(switch[0]) if len(switch) else None,
+                }
+            )
+        logger.info(
+            "%s: added the %d episode(s) saved just before the kill.", RECORDING_INFO_PATH, total - listed
+        )
+    info.save(root)
 
 
 def _create_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo]:
@@ -554,6 +665,8 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
     """
     env_kwargs = cfg.env_kwargs()
     dataset, info, derived = _open_dataset(cfg, env_kwargs)
+    if cfg.durable:
+        durable.make_durable(dataset)
     start_episodes, start_frames = dataset.meta.total_episodes, dataset.meta.total_frames
     env = gym.make(ENV_ID, **env_kwargs)
     demonstrator = ScriptedDemonstrator(env, ExplorationPolicy(SweepExplorationConfig(**info.exploration)))
@@ -600,6 +713,8 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
                 info.attempts += 1
                 if result["success"]:
                     dataset.save_episode()
+                    if cfg.durable:
+                        durable.commit_episode(dataset)
                     successes += 1
                     info.episodes.append(
                         {
@@ -613,6 +728,8 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
                 else:
                     dataset.clear_episode_buffer()
                     info.failed_seeds.append(seed)
+                if cfg.durable and not derived:  # a derived dataset stays described by its frames alone
+                    info.save(cfg.root)
                 bar.set_postfix(success=f"{successes / (info.attempts - attempts0):.0%}")
         interrupted = stop.requested
     except KeyboardInterrupt:
@@ -621,7 +738,7 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
         bar.close()
         if dataset.has_pending_frames():
             dataset.clear_episode_buffer()  # the interrupted episode is incomplete: drop it
-        dataset.finalize()
+        durable.finalize(dataset)
         if not derived:  # a derived dataset stays described by its frames alone
             info.save(cfg.root)
         env.close()
