@@ -229,7 +229,7 @@ def test_runs_with_the_same_settings_train_once_and_failures_are_retried(tmp_pat
     assert len(read_rows(paths.results)) == 6
 
 
-@pytest.mark.parametrize("name", ["paper", "normalization"])
+@pytest.mark.parametrize("name", ["paper", "normalization", "k_ablation"])
 def test_committed_results_still_match_their_study_files(name):
     """A change to how runs are identified must not orphan the committed results (a rerun of the
     study would then train everything again)."""
@@ -241,8 +241,9 @@ def test_committed_results_still_match_their_study_files(name):
 
 
 def test_report_shows_the_papers_columns_that_the_study_file_gives(tmp_path):
-    """Table 3's three paper columns come together; Table 4's training time only where given.
-    The report is built from results.jsonl and study.json alone, byte for byte the same twice."""
+    """A paper column per figure the study file gives for the methods (Table 3: success, mode
+    accuracy, action loss; Table 4: success and training time), and none for the others. The
+    report is built from results.jsonl and study.json alone, byte for byte the same twice."""
     from lerobot_beac.study.report import write_report
 
     rows = [
@@ -253,13 +254,14 @@ def test_report_shows_the_papers_columns_that_the_study_file_gives(tmp_path):
     study = {"name": "t", "methods": ["ours"], "paper": {"base": {"ours": {"success": [88, 7.5]}}}}
     (tmp_path / "study.json").write_text(json.dumps(study))
     table = write_report(tmp_path).read_text()
-    assert "| paper: success % | paper: mode acc. % | paper: action loss [1e-5] |\n" in table
-    assert "| 88 ± 7.5 | -- | -- |\n" in table and "paper: train s" not in table
+    assert "| train s | paper: success % |\n" in table and "| 88 ± 7.5 |\n" in table
+    assert "paper: mode acc." not in table and "paper: train s" not in table
 
-    study["paper"]["base"]["ours"]["train_seconds"] = 2877
+    study["paper"]["base"]["ours"].update(train_seconds=2877, mode_accuracy=[97.4, 2.69])
     (tmp_path / "study.json").write_text(json.dumps(study))
     first = write_report(tmp_path).read_text()
-    assert "| paper: action loss [1e-5] | paper: train s |\n" in first and "| -- | 2877 |\n" in first
+    assert "| paper: success % | paper: mode acc. % | paper: train s |\n" in first
+    assert "| 88 ± 7.5 | 97.40 ± 2.69 | 2877 |\n" in first
     assert write_report(tmp_path).read_text() == first
 
 

@@ -111,8 +111,7 @@ PAPER_COLUMNS = [
 
 def method_table(rows: list[dict], paper: dict) -> list[str]:
     given = {key for method in dict.fromkeys(r["method"] for r in rows) for key in paper.get(method, {})}
-    # success, mode accuracy and action loss together (Table 3's columns), train time where given.
-    columns = [c for c in PAPER_COLUMNS if given and (c[0] != "train_seconds" or c[0] in given)]
+    columns = [c for c in PAPER_COLUMNS if c[0] in given]  # the figures the paper gives for these methods
     header = "| method | seeds | success % (mean ± std) | 95% CI, all episodes | mode acc. % | action loss, task frames [1e-5] | action loss, all frames [1e-5] | train s |"
     header += "".join(f" {title} |" for _, title, _ in columns)
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
@@ -285,7 +284,7 @@ def plot_axis(rows: list[dict], axis: str, path: Path) -> None:
         ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=method_name(method))
     ax.set_xticks(range(len(values)), [str(v) for v in values])
     ax.set_xlabel(axis)
-    ax.set_ylabel("success rate [%] (mean ± std over seeds)")
+    ax.set_ylabel("success rate [%]\n(mean ± std over seeds)", fontsize=8)
     ax.set_ylim(0, 105)
     ax.legend(fontsize=7)
     fig.tight_layout()
