@@ -185,6 +185,10 @@ class RecordingInfo:
     episodes: list[dict] = field(default_factory=list)  # {"episode_index", "seed", "frames", "switch_step"}
     failed_seeds: list[int] = field(default_factory=list)
     format: int = RECORDING_FORMAT
+    # Every attempt made by a person with beac-teleop (`lerobot_beac.teleop`), saved or not: its
+    # seed, outcome, frames, duration, switch step, peak force, operator and start time. Their
+    # saved episodes are also in `episodes`, with the same per-episode entries added.
+    teleop_attempts: list[dict] = field(default_factory=list)
 
     @classmethod
     def load(cls, root: Path) -> RecordingInfo:
@@ -256,6 +260,7 @@ _SIDECAR_TYPES = {
     "episodes": list,
     "failed_seeds": list,
     "format": int,
+    "teleop_attempts": list,
 }
 # The part of it that made every episode what it is; kept with the seed feature as well.
 _SETTINGS_FIELDS = ("format", "env_id", "env_kwargs", "exploration", "demonstrator")
@@ -457,8 +462,13 @@ class RecordingSummary:
         )
 
 
-def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo, bool]:
-    """The dataset to record into, its recording info, and whether it is derived (no sidecar)."""
+def _open_dataset(
+    cfg: RecordingConfig, env_kwargs: dict, ignore: frozenset[str] = frozenset()
+) -> tuple[LeRobotDataset, RecordingInfo, bool]:
+    """The dataset to record into, its recording info, and whether it is derived (no sidecar).
+
+    ``ignore`` names recording settings that may differ from the dataset's (`_check_same_settings`).
+    """
     exists = cfg.root.exists() and any(cfg.root.iterdir())
     if exists and not cfg.resume:
         damage = _inspect(cfg.root) if (cfg.root / INFO_PATH).is_file() else None
@@ -479,11 +489,11 @@ def _open_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDatase
 
     damage = _inspect(cfg.root)
     if damage is not None:
-        _check_settings_before_repair(cfg, damage, env_kwargs)
+        _check_settings_before_repair(cfg, damage, env_kwargs, ignore)
         logger.warning("%s", durable.repair(cfg.root))
     _catch_up_sidecar(cfg.root, cfg.repo_id, repaired=damage is not None)
     info, derived = read_recording(cfg.root, cfg.repo_id)
-    _check_same_settings(cfg, info, env_kwargs, derived)
+    _check_same_settings(cfg, info, env_kwargs, derived, ignore)
     missing = set(invisible_push_features()) - set(load_info(cfg.root).features)
     if missing:
         raise RecordingError(f"Cannot resume {cfg.root}: it lacks the features {sorted(missing)}.")
@@ -508,16 +518,18 @@ def _inspect(root: Path) -> durable.Damage | None:
         raise RecordingError(f"Cannot use {root}: {err}") from None
 
 
-def _check_settings_before_repair(cfg: RecordingConfig, damage: durable.Damage, env_kwargs: dict) -> None:
+def _check_settings_before_repair(
+    cfg: RecordingConfig, damage: durable.Damage, env_kwargs: dict, ignore: frozenset[str]
+) -> None:
     """Refuse a resume with other settings before `durable.repair` changes anything."""
     if (cfg.root / RECORDING_INFO_PATH).exists():
-        _check_same_settings(cfg, RecordingInfo.load(cfg.root), env_kwargs, derived=False)
+        _check_same_settings(cfg, RecordingInfo.load(cfg.root), env_kwargs, derived=False, ignore=ignore)
         return
     settings = recording_settings(damage.info["features"])
     if settings is None or _settings_problem(settings):
         raise RecordingError(_nothing_says_how(cfg.root, DatasetInfo.from_dict(damage.info)))
     info = RecordingInfo(seed=cfg.seed, **{name: settings[name] for name in _SETTINGS_FIELDS})
-    _check_same_settings(cfg, info, env_kwargs, derived=True)
+    _check_same_settings(cfg, info, env_kwargs, derived=True, ignore=ignore)
 
 
 def _catch_up_sidecar(root: Path, repo_id: str, repaired: bool) -> None:
@@ -599,9 +611,16 @@ def _create_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotData
     return dataset, info
 
 
-def _check_same_settings(cfg: RecordingConfig, info: RecordingInfo, env_kwargs: dict, derived: bool) -> None:
+def _check_same_settings(
+    cfg: RecordingConfig,
+    info: RecordingInfo,
+    env_kwargs: dict,
+    derived: bool,
+    ignore: frozenset[str] = frozenset(),
+) -> None:
     """A resume must make its episodes as the dataset's were made. A derived dataset has no first
-    seed to compare (its next seed follows from the seeds it holds)."""
+    seed to compare (its next seed follows from the seeds it holds). Settings named in ``ignore``
+    are not compared (beac-teleop: the seed and the scripted demonstrator's gains)."""
     pairs = [
         ("seed", info.seed, cfg.seed),
         ("env_id", info.env_id, ENV_ID),
@@ -612,7 +631,7 @@ def _check_same_settings(cfg: RecordingConfig, info: RecordingInfo, env_kwargs: 
     mismatches = {
         name: (stored, asked)
         for name, stored, asked in pairs
-        if stored != asked and not (derived and name == "seed")
+        if stored != asked and not (derived and name == "seed") and name not in ignore
     }
     if mismatches:
         details = "; ".join(f"{k}: dataset has {v[0]}, this run has {v[1]}" for k, v in mismatches.items())
@@ -655,6 +674,74 @@ class _EpisodeAborted(Exception):
     pass
 
 
+def open_recording(
+    cfg: RecordingConfig, env_kwargs: dict, ignore: frozenset[str] = frozenset()
+) -> tuple[LeRobotDataset, RecordingInfo, bool]:
+    """Open (create, or resume and repair) the dataset at ``cfg.root`` for recording, durable if
+    ``cfg.durable``: the dataset, its recording info, and whether it is derived (no sidecar).
+
+    Shared by beac-record and beac-teleop. Raises `RecordingError` before anything is written.
+    """
+    dataset, info, derived = _open_dataset(cfg, env_kwargs, ignore)
+    if cfg.durable:
+        durable.make_durable(dataset)
+    return dataset, info, derived
+
+
+def episode_frame(state: np.ndarray, action: np.ndarray, mode: int, episode_columns: dict) -> dict:
+    """One frame of a BEAC dataset: o_t, a_t, the mode label c_t, the task and the episode's
+    seed column (``episode_columns``, empty in datasets recorded before it existed)."""
+    return {
+        OBS_STATE: state,
+        ACTION: action,
+        MODE_KEY: np.array([mode], dtype=np.float32),
+        "task": TASK_DESCRIPTION,
+        **episode_columns,
+    }
+
+
+def seed_columns(dataset: LeRobotDataset, seed: int) -> dict:
+    """The per-frame seed column of an episode with env seed ``seed``, where the dataset has it."""
+    return {SEED_KEY: np.array([seed], dtype=np.int64)} if SEED_KEY in dataset.features else {}
+
+
+def save_recorded_episode(dataset: LeRobotDataset, cfg: RecordingConfig) -> None:
+    """`save_episode`, then (durable recording) close and sync the episode's files."""
+    dataset.save_episode()
+    if cfg.durable:
+        durable.commit_episode(dataset)
+
+
+def close_recording(dataset: LeRobotDataset, info: RecordingInfo, root: Path, derived: bool) -> None:
+    """End a recording: drop the unfinished episode, finalize, and write the sidecar (except for
+    a derived dataset, which stays described by its frames alone)."""
+    if dataset.has_pending_frames():
+        dataset.clear_episode_buffer()  # the interrupted episode is incomplete: drop it
+    durable.finalize(dataset)
+    if not derived:
+        info.save(root)
+
+
+def push_recording(cfg: RecordingConfig, dataset: LeRobotDataset) -> None:
+    """Upload the dataset with `LeRobotDataset.push_to_hub`, if ``cfg.push_to_hub``."""
+    if cfg.push_to_hub:
+        logger.info("Pushing %s to the Hugging Face Hub", cfg.repo_id)
+        dataset.push_to_hub(private=cfg.private, tags=["beac", "invisible-push", "lerobot"])
+
+
+class quiet_dataset_progress:
+    """`datasets` prints a progress bar for every saved episode: off while a recorder's own runs."""
+
+    def __enter__(self):
+        self._were_enabled = datasets.is_progress_bar_enabled()
+        datasets.disable_progress_bars()
+        return self
+
+    def __exit__(self, *exc):
+        if self._were_enabled:
+            datasets.enable_progress_bars()
+
+
 def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> RecordingSummary:
     """Record until the dataset at ``cfg.root`` holds ``cfg.num_episodes`` demonstrations.
 
@@ -664,9 +751,7 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
             episodes saved so far have been finalized; it carries the summary.
     """
     env_kwargs = cfg.env_kwargs()
-    dataset, info, derived = _open_dataset(cfg, env_kwargs)
-    if cfg.durable:
-        durable.make_durable(dataset)
+    dataset, info, derived = open_recording(cfg, env_kwargs)
     start_episodes, start_frames = dataset.meta.total_episodes, dataset.meta.total_frames
     env = gym.make(ENV_ID, **env_kwargs)
     demonstrator = ScriptedDemonstrator(env, ExplorationPolicy(SweepExplorationConfig(**info.exploration)))
@@ -677,73 +762,55 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
     def add_frame(obs, action, mode):
         if stop.requested:
             raise _EpisodeAborted
-        dataset.add_frame(
-            {
-                OBS_STATE: obs["agent_pos"],
-                ACTION: action,
-                MODE_KEY: np.array([mode], dtype=np.float32),
-                "task": TASK_DESCRIPTION,
-                **episode_columns,
-            }
-        )
+        dataset.add_frame(episode_frame(obs["agent_pos"], action, mode, episode_columns))
 
     # `datasets` prints a progress bar for every saved episode; ours covers the whole run.
-    bars_were_enabled = datasets.is_progress_bar_enabled()
-    datasets.disable_progress_bars()
-    t0 = time.perf_counter()
-    attempts0, successes = info.attempts, 0
-    interrupted = False
-    bar = tqdm(
-        total=cfg.num_episodes,
-        initial=min(start_episodes, cfg.num_episodes),
-        desc="Recording demonstrations",
-        unit="ep",
-        disable=not progress,
-    )
-    try:
-        with stop:
-            while len(info.episodes) < cfg.num_episodes and not stop.requested:
-                seed = info.seed + info.attempts
-                if SEED_KEY in dataset.features:  # not in datasets recorded before it was
-                    episode_columns[SEED_KEY] = np.array([seed], dtype=np.int64)
-                try:
-                    result = run_episode(env, demonstrator, seed=seed, on_step=add_frame)
-                except _EpisodeAborted:
-                    break
-                info.attempts += 1
-                if result["success"]:
-                    dataset.save_episode()
-                    if cfg.durable:
-                        durable.commit_episode(dataset)
-                    successes += 1
-                    info.episodes.append(
-                        {
-                            "episode_index": len(info.episodes),
-                            "seed": seed,
-                            "frames": result["frames"],
-                            "switch_step": result["switch_step"],
-                        }
-                    )
-                    bar.update(1)
-                else:
-                    dataset.clear_episode_buffer()
-                    info.failed_seeds.append(seed)
-                if cfg.durable and not derived:  # a derived dataset stays described by its frames alone
-                    info.save(cfg.root)
-                bar.set_postfix(success=f"{successes / (info.attempts - attempts0):.0%}")
-        interrupted = stop.requested
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
-        if dataset.has_pending_frames():
-            dataset.clear_episode_buffer()  # the interrupted episode is incomplete: drop it
-        durable.finalize(dataset)
-        if not derived:  # a derived dataset stays described by its frames alone
-            info.save(cfg.root)
-        env.close()
-        if bars_were_enabled:
-            datasets.enable_progress_bars()
+    with quiet_dataset_progress():
+        t0 = time.perf_counter()
+        attempts0, successes = info.attempts, 0
+        interrupted = False
+        bar = tqdm(
+            total=cfg.num_episodes,
+            initial=min(start_episodes, cfg.num_episodes),
+            desc="Recording demonstrations",
+            unit="ep",
+            disable=not progress,
+        )
+        try:
+            with stop:
+                while len(info.episodes) < cfg.num_episodes and not stop.requested:
+                    seed = info.seed + info.attempts
+                    episode_columns = seed_columns(dataset, seed)  # none in datasets recorded before it
+                    try:
+                        result = run_episode(env, demonstrator, seed=seed, on_step=add_frame)
+                    except _EpisodeAborted:
+                        break
+                    info.attempts += 1
+                    if result["success"]:
+                        save_recorded_episode(dataset, cfg)
+                        successes += 1
+                        info.episodes.append(
+                            {
+                                "episode_index": len(info.episodes),
+                                "seed": seed,
+                                "frames": result["frames"],
+                                "switch_step": result["switch_step"],
+                            }
+                        )
+                        bar.update(1)
+                    else:
+                        dataset.clear_episode_buffer()
+                        info.failed_seeds.append(seed)
+                    if cfg.durable and not derived:  # a derived dataset stays described by its frames alone
+                        info.save(cfg.root)
+                    bar.set_postfix(success=f"{successes / (info.attempts - attempts0):.0%}")
+            interrupted = stop.requested
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            bar.close()
+            close_recording(dataset, info, cfg.root, derived)
+            env.close()
 
     summary = RecordingSummary(
         root=cfg.root,
@@ -758,7 +825,5 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
     )
     if interrupted:
         raise RecordingInterrupted(summary)
-    if cfg.push_to_hub:
-        logger.info("Pushing %s to the Hugging Face Hub", cfg.repo_id)
-        dataset.push_to_hub(private=cfg.private, tags=["beac", "invisible-push", "lerobot"])
+    push_recording(cfg, dataset)
     return summary

@@ -37,6 +37,36 @@ def _json_object(text: str) -> dict:
     return value
 
 
+def add_task_arguments(parser: argparse.ArgumentParser) -> None:
+    """The env and exploration settings of a recording (beac-record's and beac-teleop's)."""
+    parser.add_argument(
+        "--ft-noise-std", type=float, default=0.0, help="force/torque sensor noise std (N, N m; default: 0)"
+    )
+    parser.add_argument(
+        "--layout",
+        type=_json_object,
+        default=None,
+        metavar="JSON",
+        help="overrides of the task geometry (gym_invisible_push.TaskLayout fields), e.g. "
+        '\'{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}\' (default: the default task)',
+    )
+    parser.add_argument(
+        "--exploration",
+        type=_json_object,
+        default=None,
+        metavar="JSON",
+        help="overrides of the exploration sweep (SweepExplorationConfig fields), e.g. "
+        '\'{"num_lanes": 5, "sweep_length": 0.44}\' (default: the default sweep)',
+    )
+    parser.add_argument(
+        "--max-episode-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the env's step limit (default: the registered 200)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="beac-record",
@@ -67,54 +97,33 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--private", action="store_true", help="with --push-to-hub: create a private repository"
     )
-    parser.add_argument(
-        "--ft-noise-std", type=float, default=0.0, help="force/torque sensor noise std (N, N m; default: 0)"
-    )
-    parser.add_argument(
-        "--layout",
-        type=_json_object,
-        default=None,
-        metavar="JSON",
-        help="overrides of the task geometry (gym_invisible_push.TaskLayout fields), e.g. "
-        '\'{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}\' (default: the default task)',
-    )
-    parser.add_argument(
-        "--exploration",
-        type=_json_object,
-        default=None,
-        metavar="JSON",
-        help="overrides of the exploration sweep (SweepExplorationConfig fields), e.g. "
-        '\'{"num_lanes": 5, "sweep_length": 0.44}\' (default: the default sweep)',
-    )
-    parser.add_argument(
-        "--max-episode-steps",
-        type=int,
-        default=None,
-        metavar="N",
-        help="the env's step limit (default: the registered 200)",
-    )
+    add_task_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def recording_config(args: argparse.Namespace) -> RecordingConfig:
+    """The `RecordingConfig` of parsed arguments (beac-record's, and beac-teleop's of the same names)."""
+    return RecordingConfig(
+        repo_id=args.repo_id,
+        root=args.root,
+        num_episodes=args.num_episodes,
+        seed=args.seed,
+        resume=args.resume,
+        push_to_hub=args.push_to_hub,
+        private=args.private,
+        ft_noise_std=args.ft_noise_std,
+        layout=args.layout,
+        exploration=args.exploration,
+        max_episode_steps=args.max_episode_steps,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     init_logging()
     try:
-        cfg = RecordingConfig(
-            repo_id=args.repo_id,
-            root=args.root,
-            num_episodes=args.num_episodes,
-            seed=args.seed,
-            resume=args.resume,
-            push_to_hub=args.push_to_hub,
-            private=args.private,
-            ft_noise_std=args.ft_noise_std,
-            layout=args.layout,
-            exploration=args.exploration,
-            max_episode_steps=args.max_episode_steps,
-        )
-        summary = record_demonstrations(cfg, progress=not args.no_progress)
+        summary = record_demonstrations(recording_config(args), progress=not args.no_progress)
     except RecordingError as err:
         logging.error("%s", err)
         return 2
