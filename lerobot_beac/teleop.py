@@ -124,7 +124,10 @@ class TeleopControls:
             teleop._on_press = record_press
 
     def connect(self) -> None:
-        self.teleop.connect()
+        try:
+            self.teleop.connect()
+        except (ImportError, OSError, RuntimeError, ConnectionError) as err:  # a missing SDK or device
+            raise TeleopError(f"The {self.teleop.name} teleoperator cannot start: {err}") from None
         listener = getattr(self.teleop, "listener", None)
         if listener is not None and hasattr(listener, "wait"):
             listener.wait()  # pynput starts listening in a thread: keys before it is ready are lost
@@ -166,6 +169,7 @@ class TeleopControls:
         )
 
     def disconnect(self) -> None:
+        """Let the device go (nothing to do where it never connected)."""
         if self.teleop.is_connected:
             self.teleop.disconnect()
 
@@ -411,9 +415,11 @@ def record_teleop(
     env_kwargs = rec.env_kwargs()
     world = world or SimWorld(env_kwargs)
     display = display or NoDisplay()
-    try:
+    try:  # the device first: a teleoperator that cannot start leaves no dataset behind
+        controls.connect()
         dataset, info, derived = open_recording(rec, env_kwargs, ignore=_NOT_COMPARED)
-    except RecordingError:
+    except BaseException:
+        controls.disconnect()
         display.close()
         world.close()
         raise
@@ -428,7 +434,6 @@ def record_teleop(
     interrupted = False
     teleop_name = getattr(controls.teleop, "name", type(controls.teleop).__name__)
     try:
-        controls.connect()
         with quiet_dataset_progress(), stop:
             saved = 0
             while saved < rec.num_episodes and not stop.requested:

@@ -20,6 +20,8 @@ import contextlib
 import multiprocessing as mp
 import os
 import queue
+import sys
+import time
 from dataclasses import asdict
 
 import numpy as np
@@ -45,6 +47,13 @@ class TeleopWindow:
         keys: KeyMap | None = None,
     ):
         self.world = world
+        if sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        ):
+            raise TeleopError(
+                "No display (DISPLAY is not set): beac-teleop opens a window and reads the keyboard. Run it "
+                "in a desktop session, over ssh -X, or under Xvfb (xvfb-run beac-teleop ...)."
+            )
         context = mp.get_context("spawn")  # a fresh interpreter: no copy of this one's GL or threads
         self._states = context.Queue(maxsize=1)
         self._errors = context.Queue()
@@ -64,11 +73,14 @@ class TeleopWindow:
             name="beac-teleop-window",
         )
         self._process.start()
-        if not self._ready.wait(_OPEN_TIMEOUT_S) or not self._process.is_alive():
+        deadline = time.monotonic() + _OPEN_TIMEOUT_S
+        while not self._ready.wait(0.2) and self._process.is_alive() and time.monotonic() < deadline:
+            pass
+        if not self._ready.is_set() or not self._process.is_alive():
             try:
                 problem = self._errors.get(timeout=1.0)
             except queue.Empty:
-                problem = "it did not open in time"
+                problem = "its process ended" if not self._process.is_alive() else "it did not open in time"
             self.close()
             raise TeleopError(
                 f"Cannot open the MuJoCo window ({problem}). beac-teleop needs a display with OpenGL: run it "

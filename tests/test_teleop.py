@@ -205,3 +205,23 @@ def test_a_hard_kill_mid_episode_loses_only_that_episode(tmp_path):
     info = json.loads(sidecar.read_text())
     assert len(episodes) == 3 and [e["seed"] for e in info["episodes"]] == [0, 1, 2]
     assert episodes[2]["mode"].tolist() == [0, 0, 1, 1]
+
+
+def test_a_teleoperator_that_cannot_start_or_no_display_writes_nothing(tmp_path, monkeypatch):
+    from lerobot_beac.teleop import SimWorld, TeleopError
+    from lerobot_beac.teleop_window import TeleopWindow
+
+    class Unplugged(ScriptedTeleop):
+        def connect(self, calibrate=True):
+            raise ImportError("'pygame' is required but not installed")
+
+    cfg = _cfg(tmp_path)
+    with pytest.raises(TeleopError, match="cannot start: 'pygame' is required"):
+        record_teleop(cfg, TeleopControls(Unplugged(_session())))
+    assert not cfg.recording.root.exists()
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    world = SimWorld({})
+    with pytest.raises(TeleopError, match="No display"):
+        TeleopWindow(world)
+    world.close()
