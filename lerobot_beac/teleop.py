@@ -35,6 +35,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from importlib.util import find_spec
 from typing import Protocol
 
 import gymnasium as gym
@@ -131,6 +132,12 @@ class TeleopControls:
         listener = getattr(self.teleop, "listener", None)
         if listener is not None and hasattr(listener, "wait"):
             listener.wait()  # pynput starts listening in a thread: keys before it is ready are lost
+        if not self.teleop.is_connected and "keyboard" in self.teleop.name and find_spec("pynput") is None:
+            raise TeleopError(
+                f"The {self.teleop.name} teleoperator reads keys with pynput, which is not installed: "
+                "pip install 'lerobot_policy_beac[teleop]' (on Linux its evdev builds from source and "
+                "needs gcc and the kernel headers: apt-get install gcc linux-libc-dev)."
+            )
         if not self.teleop.is_connected:
             raise TeleopError(
                 f"The {self.teleop.name} teleoperator could not connect. The keyboard teleoperators read keys "
