@@ -8,7 +8,7 @@ effector with a LeRobot teleoperator (c_t = 1) until the episode ends. With ``wi
 The recorder is built on two interfaces:
 
 * the **world** (`World`): reset to a seed, step an action, read the state and the wrist force.
-  `SimWorld` is `InvisiblePush-v0`; `RobotWorld` (in `lerobot_beac.teleop_robot`) a LeRobot `Robot`.
+  `SimWorld` is `InvisiblePush-v0`; a LeRobot `Robot` would be another `World` (not written yet).
 * the **controls** (`Controls`, read once per step from `TeleopControls`): a LeRobot
   `Teleoperator` chosen the LeRobot way (``--teleop.type=keyboard_ee`` or ``gamepad``) gives
   delta_x / delta_y / delta_z in [-1, 1], scaled by ``step`` (metres per step); its keys or
@@ -190,7 +190,7 @@ def _key_name(key) -> str:
 
 
 class World(Protocol):
-    """What the recorder drives: the sim env, or a robot (`lerobot_beac.teleop_robot.RobotWorld`)."""
+    """What the recorder drives: the sim env (`SimWorld`); a LeRobot `Robot` would be another."""
 
     action_dim: int
     fps: int
