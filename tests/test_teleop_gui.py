@@ -136,16 +136,17 @@ def test_a_person_explores_takes_over_pushes_and_ends_then_demonstrates_without_
     info = json.loads((root / RECORDING_INFO_PATH).read_text())
     first, second = info["episodes"]
     # episode 1: exploration frames (the table's actions), then the person's, one switch
+    # how many frames a key held for a while gives depends on the loop rate the machine reached
     k = first["switch_step"]
-    assert 10 <= k <= 60, k
+    assert 5 <= k <= 60, k
     np.testing.assert_array_equal(switch["mode"], [0] * k + [1] * (len(switch["mode"]) - k))
     np.testing.assert_allclose(switch["action"][:k], ExplorationPolicy().action_table[:k])
     pushed = np.all(np.isclose(switch["action"][k:], [STEP, 0, 0], atol=1e-6), axis=1)  # down: +X
-    assert pushed.sum() >= 15, switch["action"][k:]
+    assert pushed.sum() >= max(5, 0.5 * 1.2 * first["loop_hz"]), switch["action"][k:]  # Down held 1.2 s
     # episode 2: all the person's, moving right (+Y) while the key was held
     assert np.all(no_switch["mode"] == 1) and second["switch_step"] == 0 and second["with_switch"] is False
     moved = np.all(np.isclose(no_switch["action"], [0, STEP, 0], atol=1e-6), axis=1)
-    assert moved.sum() >= 10, no_switch["action"]
+    assert moved.sum() >= max(5, 0.5 * 1.0 * second["loop_hz"]), no_switch["action"]  # Right held 1 s
     assert [a["teleop"] for a in info["teleop_attempts"]] == ["keyboard_ee", "keyboard_ee"]
     assert {e["operator"] for e in info["episodes"]} == {"xdotool"}
     # 25 Hz asked; measured 23-25 Hz here with a training study on both cores and this test at nice 19
