@@ -11,15 +11,12 @@ LSTM measured in the same run; with ``--out``, the figures as JSON.
 """
 
 import argparse
-import json
-import os
-import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
+from figures_json import write_figures
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
@@ -99,16 +96,7 @@ def main() -> None:
         f"step 2000 against step 10: at most {growth:.2f}x"
     )
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        figures = {
-            "benchmark": "belief_encoder_speed",
-            "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-            "threads": args.threads,
-            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-            "torch": torch.__version__,
-            "rows": rows,
-        }
-        args.out.write_text(json.dumps(figures, indent=2) + "\n")
+        write_figures(args.out, "belief_encoder_speed", threads=args.threads, rows=rows)
 
 
 if __name__ == "__main__":

@@ -14,15 +14,14 @@ every k alike. Printed: ms per step, the ratio to k = 3, and the paper's ratios;
 import argparse
 import json
 import os
-import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
+from figures_json import write_figures
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 from lerobot.policies.factory import make_policy, make_pre_post_processors  # noqa: E402
 
@@ -100,18 +99,14 @@ def main() -> None:
     summary = ", ".join(f"k={r['k']} {r['ratio']:.2f}x" for r in rows)
     print(f"training time per step against k={args.ks[0]}: {summary} (median of {args.steps} steps each)")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        figures = {
-            "benchmark": "k_train_time",
-            "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-            "batch_size": args.batch_size,
-            "steps": args.steps,
-            "threads": args.threads,
-            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-            "torch": torch.__version__,
-            "rows": rows,
-        }
-        args.out.write_text(json.dumps(figures, indent=2) + "\n")
+        write_figures(
+            args.out,
+            "k_train_time",
+            batch_size=args.batch_size,
+            steps=args.steps,
+            threads=args.threads,
+            rows=rows,
+        )
 
 
 if __name__ == "__main__":
