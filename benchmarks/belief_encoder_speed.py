@@ -4,8 +4,9 @@ For --policy.belief_encoder in lstm, gru, transformer (the defaults of BEACConfi
 the Transformer 2 layers, 4 heads, a 32-step context), at batch 1 and 10 on the CPU, this
 times `select_action` over steps 10-29 and over steps 2,000-2,019 of one episode (median
 per step). The Transformer's rolling cache keeps the cost per step bounded, so the two must
-be about equal; the target is at most 1 ms per step at batch 1. Printed with the ratio to the
-LSTM measured in the same run; with ``--out``, the figures as JSON.
+be about equal; the target is at most 1 ms per step at batch 1. Timed as lerobot-eval calls it,
+inside ``torch.inference_mode()``. Printed with the ratio to the LSTM measured in the same run;
+with ``--out``, the figures as JSON.
 
     python benchmarks/belief_encoder_speed.py [--threads 1] [--out docs/figures/belief_encoder_speed.json]
 """
@@ -40,6 +41,7 @@ def make_policy(kind: str) -> BEACPolicy:
     return BEACPolicy(cfg, dataset_stats=stats).eval()
 
 
+@torch.inference_mode()  # as lerobot-eval's rollout calls select_action
 def step_times(policy: BEACPolicy, batch_size: int) -> dict[str, float]:
     """Median seconds per select_action call in each window of one episode."""
     policy.reset()

@@ -58,12 +58,12 @@ class CausalTransformerEncoder(nn.Module):
     def forward(self, x: Tensor, state: list | None = None) -> tuple[Tensor, list]:
         """b (B, T, d_model) for x (B, T, input_dim), continuing from ``state`` (None: a new
         episode); returns the state after the last step."""
-        h = self.input_proj(x)
+        h = F.linear(x, self.input_proj.weight, self.input_proj.bias)
         new_state = []
         for i, block in enumerate(self.blocks):
             h, cache = block(h, None if state is None else state[i])
             new_state.append(cache)
-        return self.norm(h), new_state
+        return F.layer_norm(h, self.norm.normalized_shape, self.norm.weight, self.norm.bias), new_state
 
 
 class _Block(nn.Module):
@@ -82,6 +82,8 @@ class _Block(nn.Module):
         )
 
     def forward(self, h: Tensor, cache: tuple[Tensor, Tensor] | None) -> tuple[Tensor, tuple]:
+        if h.shape[1] == 1:
+            return self.step(h, cache)
         B, T, _ = h.shape
         q, k, v = (
             self.qkv(self.norm1(h)).view(B, T, 3, self.n_heads, self.d_head).permute(2, 0, 3, 1, 4)
@@ -89,24 +91,67 @@ class _Block(nn.Module):
         past = 0 if cache is None else cache[0].shape[2]
         if cache is not None:
             k, v = torch.cat([cache[0], k], dim=2), torch.cat([cache[1], v], dim=2)
-        if T == 1:  # inference: the one query attends to every cached key (offsets past, ..., 0)
-            mask = self.relative_bias[:, : past + 1].flip(-1).unsqueeze(1)  # (heads, 1, past + 1)
-        else:  # training: query i (absolute past + i) against key j, offset past + i - j
-            offset = (
-                past + torch.arange(T, device=h.device)[:, None] - torch.arange(past + T, device=h.device)
-            )
-            inside = (offset >= 0) & (offset < self.context_length)
-            bias = self.relative_bias[:, offset.clamp(0, self.context_length - 1)]  # (heads, T, past + T)
-            mask = bias.masked_fill(~inside, -math.inf)
-        if T == 1:  # one query: plain matmuls cost less than the fused kernel's set-up
-            weights = torch.softmax(q @ k.transpose(-1, -2) * self.d_head**-0.5 + mask, dim=-1)
-            attended = weights @ v
-        else:
-            attended = F.scaled_dot_product_attention(q, k, v, attn_mask=mask.unsqueeze(0))
+        # Query i (absolute past + i) against key j: offset past + i - j.
+        offset = past + torch.arange(T, device=h.device)[:, None] - torch.arange(past + T, device=h.device)
+        inside = (offset >= 0) & (offset < self.context_length)
+        bias = self.relative_bias[:, offset.clamp(0, self.context_length - 1)]  # (heads, T, past + T)
+        mask = bias.masked_fill(~inside, -math.inf)
+        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=mask.unsqueeze(0))
         h = h + self.out(attended.transpose(1, 2).reshape(B, T, -1))
         h = h + self.ff(self.norm2(h))
-        keep = self.context_length - 1  # the next step attends to these and to itself
-        return h, (k[:, :, -keep:], v[:, :, -keep:]) if keep else (k[:, :, :0], v[:, :, :0])
+        return h, self._keep(k, v)
+
+    def step(self, h: Tensor, cache: tuple[Tensor, Tensor] | None) -> tuple[Tensor, tuple]:
+        """One step at inference, h (B, 1, d_model): the maths of `forward` for T = 1, the one
+        query against every cached key (offsets past, ..., 0). Written with functional calls
+        and batched matmuls: at batch 1, nn.Module's call overhead and the fused attention
+        kernel's set-up were a fifth of the step's cost."""
+        B, nh, d = h.shape[0], h.shape[0] * self.n_heads, self.d_head
+        x = F.layer_norm(h, self.norm1.normalized_shape, self.norm1.weight, self.norm1.bias)
+        q, k, v = F.linear(x, self.qkv.weight, self.qkv.bias).view(B, 3, self.n_heads, 1, d).unbind(1)
+        if cache is not None:
+            k, v = torch.cat([cache[0], k], dim=2), torch.cat([cache[1], v], dim=2)
+        keys = k.shape[2]
+        bias = self.relative_bias[:, :keys].flip(-1)[None].expand(B, -1, -1).reshape(nh, 1, keys)
+        logits = torch.baddbmm(
+            bias, q.reshape(nh, 1, d), k.reshape(nh, keys, d).transpose(1, 2), alpha=d**-0.5
+        )
+        attended = torch.bmm(torch.softmax(logits, dim=-1), v.reshape(nh, keys, d)).view(B, 1, -1)
+        h = h + F.linear(attended, self.out.weight, self.out.bias)
+        x = F.layer_norm(h, self.norm2.normalized_shape, self.norm2.weight, self.norm2.bias)
+        inner, outer = self.ff[0], self.ff[2]
+        h = h + F.linear(F.relu(F.linear(x, inner.weight, inner.bias)), outer.weight, outer.bias)
+        return h, self._keep(k, v)
+
+    def _keep(self, k: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
+        """The cache for the next step: the keys and values of the last C - 1 steps (the next
+        query attends to these and to itself)."""
+        keep = self.context_length - 1
+        return (k[:, :, -keep:], v[:, :, -keep:]) if keep else (k[:, :, :0], v[:, :, :0])
+
+
+def burn_in_state(encoder: nn.RNNBase, x: Tensor, valid: Tensor) -> Tensor | tuple[Tensor, Tensor]:
+    """The state of a recurrent ``encoder`` (LSTM or GRU) after it reads each row's valid steps.
+
+    Args:
+        x: (B, N, I) inputs, the N steps before each training window.
+        valid: (B, N) bool, True on real frames: a run ending at step N - 1 (shorter, or empty,
+            for a window near its episode's start).
+
+    Returns the state as the encoder returns it, (h, c) or h, each (1, B, H); zeros, the state
+    at an episode's start, where a row has no valid step.
+    """
+    B, N, _ = x.shape
+    n_valid = valid.sum(1)
+    # Move each run to the front of its row: packed sequences start at step 0.
+    source = (torch.arange(N, device=x.device)[None] + (N - n_valid)[:, None]).clamp(max=N - 1)
+    x = torch.gather(x, 1, source[..., None].expand_as(x))
+    packed = nn.utils.rnn.pack_padded_sequence(
+        x, n_valid.clamp(min=1).cpu(), batch_first=True, enforce_sorted=False
+    )
+    _, state = encoder(packed)
+    started = (n_valid > 0).to(x.dtype)[None, :, None]
+    return tuple(s * started for s in state) if isinstance(state, tuple) else state * started
 
 
 def make_belief_encoder(kind: str, input_dim: int, belief_dim: int, **transformer) -> nn.Module:

@@ -30,6 +30,8 @@ from lerobot_beac.exploration import SweepExplorationConfig
 
 logger = logging.getLogger(__name__)
 
+WINDOW_LOADERS = ("table", "lerobot")
+
 
 def invalid(message: str) -> ValueError:
     """The error for a bad setting, logged as it is made.
@@ -91,6 +93,19 @@ class BEACConfig(PreTrainedConfig):
             (as robomimic's BC-RNN trains with its ``seq_length``); memory and time per step then
             do not grow with the episode length. The decoders' targets t + k and t - k must lie
             inside the window, so L must exceed k when they are used.
+        burn_in: with train_window, the N steps before each window are run through the belief
+            encoder without gradient to warm its state, as R2D2 does, so that a window mid-episode
+            starts from a belief that has seen its history (fewer at an episode's start; 0, the
+            default: from a zero state). The losses cover the window only. Recurrent encoders
+            (lstm, gru) only: the Transformer has no recurrent state to warm.
+        window_loader: who builds the train_window windows. "table" (the default): BEAC's
+            preprocessor, from LeRobot's memory-mapped Arrow files (no per-frame formatting).
+            "lerobot": LeRobot's own loader, through delta_timestamps (``range(-burn_in, L)``),
+            the same windows and losses (tested), slower per sample. Streaming
+            (``--dataset.streaming=true``) works with the table on a local dataset and
+            ``--num_workers`` >= 1; LeRobot's streaming loader cannot window the (1,) mode
+            label itself (it stacks Python floats), nor stream with num_workers=0 (it splits the
+            stream into num_workers shards).
 
     Data:
         mode_key: the dataset feature holding the mode label c_t (float 0/1, shape (1,)). It is a
@@ -121,6 +136,8 @@ class BEACConfig(PreTrainedConfig):
     exploration_table: list[list[float]] | None = None
     # Training windows: None = whole episodes.
     train_window: int | None = None
+    burn_in: int = 0
+    window_loader: str = "table"
     # Data.
     mode_key: str = MODE_KEY
 
@@ -179,6 +196,27 @@ class BEACConfig(PreTrainedConfig):
                     f"train_window ({self.train_window}) must be longer than k ({self.k}): the future and "
                     "past decoders' targets must lie inside the window."
                 )
+        if self.burn_in < 0:
+            raise invalid(f"burn_in must be >= 0, got {self.burn_in}.")
+        if self.burn_in and self.train_window is None:
+            raise invalid(
+                f"burn_in ({self.burn_in}) warms the belief before a training window: set --policy.train_window "
+                "too (whole episodes already start from the episode's first step)."
+            )
+        if self.burn_in and self.belief_encoder not in ("lstm", "gru"):
+            raise invalid(
+                f"burn_in warms a recurrent state, and the {self.belief_encoder!r} belief encoder has none "
+                "(use belief_encoder=lstm or gru, or burn_in=0)."
+            )
+        if self.window_loader not in WINDOW_LOADERS:
+            raise invalid(
+                f"window_loader must be one of {', '.join(WINDOW_LOADERS)}, got {self.window_loader!r}."
+            )
+        if self.window_loader == "lerobot" and self.train_window is None:
+            raise invalid(
+                "window_loader=lerobot builds train_window-step windows with LeRobot's delta_timestamps: set "
+                "--policy.train_window (whole episodes have no fixed length to ask LeRobot for)."
+            )
 
     @property
     def uses_future(self) -> bool:
@@ -240,15 +278,18 @@ class BEACConfig(PreTrainedConfig):
     def action_dim(self) -> int:
         return self.output_features[ACTION].shape[0]
 
-    # Whole episodes are assembled by the preprocessor (`BEACEpisodeWindowStep`) from each
-    # sampled frame, so LeRobot's loader yields single frames, its fast path.
+    # Whole episodes and windows are assembled by the preprocessor (`BEACEpisodeWindowStep`)
+    # from each sampled frame, so LeRobot's loader yields single frames, its fast path; with
+    # window_loader=lerobot it builds the windows, burn-in included, itself.
     @property
-    def observation_delta_indices(self) -> None:
+    def observation_delta_indices(self) -> list[int] | None:
+        if self.window_loader == "lerobot":
+            return list(range(-self.burn_in, self.train_window))
         return None
 
     @property
-    def action_delta_indices(self) -> None:
-        return None
+    def action_delta_indices(self) -> list[int] | None:
+        return self.observation_delta_indices
 
     @property
     def reward_delta_indices(self) -> None:

@@ -60,6 +60,24 @@ SETTINGS_KEY = "beac_recording"
 
 def load_episodes(
     root,
+def check_training_features(
+    dataset: LeRobotDataset, state_key: str = OBS_STATE, mode_key: str | None = MODE_KEY
+) -> None:
+    """Raise a ValueError naming the feature a dataset lacks (observation, action, or the mode
+    label unless ``mode_key`` is None), with the features it has and how to add the label."""
+    for key, what in [(state_key, "observation"), (ACTION, "action"), (mode_key, "mode label")]:
+        if key is not None and key not in dataset.features:
+            raise ValueError(
+                f"The dataset at {dataset.root} has no {what} feature '{key}' (it has {sorted(dataset.features)}). "
+                + (
+                    "Record it with beac-record, or add the label as a float32 (1,) feature (0: exploration "
+                    "policy, 1: task-oriented action)."
+                    if key == mode_key
+                    else ""
+                )
+            )
+
+
     repo_id: str = "local/invisible_push",
     state_key: str = OBS_STATE,
     mode_key: str | None = MODE_KEY,
@@ -71,17 +89,7 @@ def load_episodes(
         ValueError: the dataset lacks one of the features, with the features it has.
     """
     dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
-    for key, what in [(state_key, "observation"), (ACTION, "action"), (mode_key, "mode label")]:
-        if key is not None and key not in dataset.features:
-            raise ValueError(
-                f"The dataset at {root} has no {what} feature '{key}' (it has {sorted(dataset.features)}). "
-                + (
-                    "Record it with beac-record, or add the label as a float32 (1,) feature (0: exploration "
-                    "policy, 1: task-oriented action)."
-                    if key == mode_key
-                    else ""
-                )
-            )
+    check_training_features(dataset, state_key, mode_key)
     columns = dataset.hf_dataset.with_format("numpy")[:]  # one columnar read of the whole table
     state, action = np.stack(columns[state_key]), np.stack(columns[ACTION])
     index = np.asarray(columns["index"])

@@ -13,6 +13,8 @@ No ``from __future__ import annotations`` here: LeRobot introspects ``BEACPolicy
 ``config`` annotation (``issubclass(cfg_cls, annotation)``), which must be the class itself.
 """
 
+import math
+
 import torch
 import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -20,7 +22,7 @@ from lerobot.processor import NormalizerProcessorStep, TransitionKey, create_tra
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
-from lerobot_beac.belief_encoders import make_belief_encoder
+from lerobot_beac.belief_encoders import burn_in_state, make_belief_encoder
 from lerobot_beac.configuration_beac import BEACConfig
 from lerobot_beac.exploration import ExplorationPolicy
 
@@ -28,12 +30,27 @@ from lerobot_beac.exploration import ExplorationPolicy
 EPISODE_PAD_KEY = f"{OBS_STATE}_is_pad"
 
 
-def mlp(in_dim: int, hidden_dim: int, n_hidden: int, out_dim: int) -> nn.Sequential:
-    layers, dim = [], in_dim
-    for _ in range(n_hidden):
-        layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
-        dim = hidden_dim
-    return nn.Sequential(*layers, nn.Linear(dim, out_dim))
+class MLP(nn.Sequential):
+    """Linear layers with a ReLU between each two: ``MLP(in, hidden, n_hidden, out)``.
+
+    An ``nn.Sequential`` (its parameters keep the keys "0.weight", "2.weight", ...), whose
+    forward calls the layers' maths directly: at inference, one env step at batch 1, the
+    per-module call overhead of the heads was a tenth of `select_action`'s cost.
+    """
+
+    def __init__(self, in_dim: int, hidden_dim: int, n_hidden: int, out_dim: int):
+        layers, dim = [], in_dim
+        for _ in range(n_hidden):
+            layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
+            dim = hidden_dim
+        super().__init__(*layers, nn.Linear(dim, out_dim))
+        self._linears = [layer for layer in self if isinstance(layer, nn.Linear)]
+
+    def forward(self, x: Tensor) -> Tensor:
+        *hidden, last = self._linears
+        for layer in hidden:
+            x = F.relu(F.linear(x, layer.weight, layer.bias))
+        return F.linear(x, last.weight, last.bias)
 
 
 def shift(x: Tensor, steps: int) -> Tensor:
@@ -76,12 +93,12 @@ class BEAC(nn.Module):
             self.belief_encoder = None
             belief_dim = obs_dim
         # pi_lambda(c_t | b_t): one hidden layer, sigmoid output (as a logit here).
-        self.mode_head = mlp(belief_dim, h, 1, 1) if config.use_mode_switching else None
+        self.mode_head = MLP(belief_dim, h, 1, 1) if config.use_mode_switching else None
         # pi_theta(a_t | b_t): two hidden layers.
-        self.action_head = mlp(belief_dim, h, 2, action_dim)
+        self.action_head = MLP(belief_dim, h, 2, action_dim)
         # G_eta(b_t, a_{t:t+k-1}) -> o_{t+k} and G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}: one hidden layer.
-        self.future_decoder = mlp(belief_dim + k * action_dim, h, 1, obs_dim) if config.uses_future else None
-        self.past_decoder = mlp(belief_dim + k * action_dim, h, 1, obs_dim) if config.uses_past else None
+        self.future_decoder = MLP(belief_dim + k * action_dim, h, 1, obs_dim) if config.uses_future else None
+        self.past_decoder = MLP(belief_dim + k * action_dim, h, 1, obs_dim) if config.uses_past else None
 
     def encode(self, obs: Tensor, prev_action: Tensor, state=None) -> tuple[Tensor, tuple | None]:
         """b_t for every step of (B, T, D) observations and (B, T, A) previous actions a_{t-1}."""
@@ -90,9 +107,25 @@ class BEAC(nn.Module):
         belief, state = self.belief_encoder(torch.cat([obs, prev_action], dim=-1), state)
         return belief, state
 
-    def teacher_forced_belief(self, obs: Tensor, action: Tensor) -> Tensor:
-        """b_t over recorded (B, T, D) observations and (B, T, A) actions: step t reads a_{t-1}, a_{-1} = 0."""
-        return self.encode(obs, shift(action, 1))[0]
+    def teacher_forced_belief(
+        self, obs: Tensor, action: Tensor, valid: Tensor | None = None, burn_in: int = 0
+    ) -> Tensor:
+        """b_t over recorded (B, T, D) observations and (B, T, A) actions; step t reads a_{t-1},
+        0 at the first step and where step t-1 is padding (before an episode's start).
+
+        ``valid`` (B, T): 1 on real frames. ``burn_in`` N: the first N steps only warm the
+        encoder's state, without gradient (R2D2's burn-in); b_t is returned for the last T - N
+        steps, (B, T - N, H).
+        """
+        prev_action = shift(action if valid is None else action * valid[..., None], 1)
+        if self.belief_encoder is None:
+            return obs[:, burn_in:]
+        x = torch.cat([obs, prev_action], dim=-1)
+        state = None
+        if burn_in:
+            with torch.no_grad():
+                state = burn_in_state(self.belief_encoder, x[:, :burn_in], valid[:, :burn_in] > 0)
+        return self.belief_encoder(x[:, burn_in:], state)[0]
 
     def mode_logit(self, belief: Tensor) -> Tensor:
         """logit of pi_lambda(c_t = 1 | b_t), (B, T)."""
@@ -107,21 +140,30 @@ class BEAC(nn.Module):
         return mode_prob, self.action_head(belief)
 
     def losses(
-        self, obs: Tensor, action: Tensor, mode: Tensor, valid: Tensor, per_episode: bool = False
+        self,
+        obs: Tensor,
+        action: Tensor,
+        mode: Tensor,
+        valid: Tensor,
+        per_episode: bool = False,
+        burn_in: int = 0,
     ) -> dict[str, Tensor]:
-        """The four losses of Eq. (total loss) on whole episodes, teacher-forced.
+        """The four losses of Eq. (total loss) on whole episodes or windows, teacher-forced.
 
         Args:
             obs: (B, T, D) o_t.  action: (B, T, A) a_t.  mode: (B, T) c_t in {0, 1}.
-            valid: (B, T) float, 1 on real frames, 0 on padding past an episode's end.
+            valid: (B, T) float, 1 on real frames, 0 on padding outside an episode.
             per_episode: each loss per episode, (B,), instead of over the batch (scalars).
+            burn_in: the first N steps only warm the belief (`teacher_forced_belief`); the
+                losses cover the T - N steps after them.
         """
         cfg, k = self.config, self.config.k
 
         def mean(values, weights):
             return masked_mean(values, weights, per_episode)
 
-        belief = self.teacher_forced_belief(obs, action)
+        belief = self.teacher_forced_belief(obs, action, valid, burn_in)
+        obs, action, mode, valid = (x[:, burn_in:] for x in (obs, action, mode, valid))
         out = {}
 
         # L_action: c_t ||a_t - pi_theta(b_t)||^2; the exploration steps are not imitated
@@ -210,7 +252,7 @@ class BEACPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        """L_total on a batch of whole episodes: a scalar, or per episode ((B,)) with
+        """L_total on a batch of whole episodes or windows: a scalar, or per episode ((B,)) with
         ``reduction="none"`` (lerobot-train's sample weighting asks for that)."""
         if reduction not in ("mean", "none"):
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
@@ -229,10 +271,12 @@ class BEACPolicy(PreTrainedPolicy):
                     f"The batch has no mode label '{self.config.mode_key}', which mode switching needs. "
                     "Record the dataset with beac-record, or train a BC variant (use_mode_switching=false)."
                 )
-            mode = batch[self.config.mode_key].float()
+            mode = batch[self.config.mode_key].float().reshape(valid.shape)  # LeRobot's windows: (B, T, 1)
         else:
             mode = torch.ones_like(valid)
-        losses = self.model.losses(obs, action, mode, valid, per_episode=reduction == "none")
+        losses = self.model.losses(
+            obs, action, mode, valid, per_episode=reduction == "none", burn_in=self.config.burn_in
+        )
         return losses["total"], {
             f"loss_{name}": value.mean().item() for name, value in losses.items() if name != "total"
         }
@@ -268,14 +312,16 @@ class BEACPolicy(PreTrainedPolicy):
         belief = belief[:, 0]
         task_action = self.model.action_head(belief)
         if self.model.mode_head is not None:
-            mode = (torch.sigmoid(self.model.mode_logit(belief)) >= self.config.mode_threshold).long()
+            # pi_lambda(c_t = 1 | b_t) >= threshold, compared as logits (sigmoid is monotonic).
+            threshold = math.log(self.config.mode_threshold / (1.0 - self.config.mode_threshold))
+            task = self.model.mode_logit(belief) >= threshold
         else:
-            mode = torch.ones(B, dtype=torch.long, device=obs.device)
+            task = torch.ones(B, dtype=torch.bool, device=obs.device)
         explore_action = self.exploration_actions[self._phase % len(self.exploration_actions)].to(obs.dtype)
-        action = torch.where(mode[:, None].bool(), task_action, explore_action)
-        self._phase = ExplorationPolicy.advance(self._phase, mode)
+        action = torch.where(task[:, None], task_action, explore_action)
+        self.last_mode = task.long()
+        self._phase = ExplorationPolicy.advance(self._phase, self.last_mode)
         self._prev_action = action
-        self.last_mode = mode
         return action
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -62,18 +62,15 @@ def offline_metrics(
     correct = counted = 0
     error_task = error_all = 0.0
     task_frames = 0
-    for start in range(0, len(table.length), batch_episodes):
-        rows = slice(start, start + batch_episodes)
-        T = int(table.length[rows].max())
-        raw_action = table.action[rows, :T]
-        mode = table.mode[rows, :T]
-        valid = torch.arange(T)[None] < table.length[rows][:, None]
+    for start in range(0, len(table), batch_episodes):
+        episodes = table.episodes(range(start, min(start + batch_episodes, len(table))))
+        raw_action, mode, valid = episodes["action"], episodes["mode"], ~episodes["is_pad"]
         batch = preprocessor(
             {
-                OBS_STATE: table.state[rows, :T],
+                OBS_STATE: episodes["state"],
                 ACTION: raw_action,
                 cfg.mode_key: mode,
-                EPISODE_PAD_KEY: ~valid,
+                EPISODE_PAD_KEY: episodes["is_pad"],
             }
         )
         mode_prob, action_pred = policy.model.teacher_forced(batch[OBS_STATE], batch[ACTION])
@@ -88,7 +85,7 @@ def offline_metrics(
             counted += int(valid.sum())
     frames = int(table.length.sum())
     return OfflineMetrics(
-        episodes=len(table.length),
+        episodes=len(table),
         frames=frames,
         mode_accuracy=100.0 * correct / counted if counted else None,
         action_mse_task=error_task / max(task_frames, 1),
@@ -126,9 +123,11 @@ def decoder_errors(
     cfg, model, k = policy.config, policy.model, policy.config.k
     preprocessor, _ = make_pre_post_processors(cfg, pretrained_path=str(policy_path))
     table = EpisodeTable.from_dataset(repo_id, str(root), None, min_length=1, k=k)
-    T = int(table.length.max())
-    valid = (torch.arange(T)[None] < table.length[:, None]).float()
-    batch = preprocessor({OBS_STATE: table.state, ACTION: table.action, EPISODE_PAD_KEY: valid == 0})
+    episodes = table.episodes()
+    valid = (~episodes["is_pad"]).float()
+    batch = preprocessor(
+        {OBS_STATE: episodes["state"], ACTION: episodes["action"], EPISODE_PAD_KEY: episodes["is_pad"]}
+    )
     obs, action = batch[OBS_STATE], batch[ACTION]
     out = {}
     with torch.no_grad():

@@ -5,9 +5,14 @@ losses are taken at every step of an episode. LeRobot's windowed loader (``delta
 formats every frame of every window through `datasets`, ~55 samples/s at 160-frame windows on
 two cores. Instead, lerobot-train loads single frames (its fast path) and the first
 preprocessor step, `BEACEpisodeWindowStep`, replaces each sampled frame by its whole episode,
-gathered from an in-memory copy of the dataset (a few MB for hundreds of episodes). LeRobot's
-sampler still decides what is trained on and in which order (shuffling, epochs, resuming,
-`--dataset.episodes`), and LeRobot's normaliser then normalises the episodes.
+read from LeRobot's own memory-mapped Arrow files (`lerobot_beac.episode_table`; nothing the
+size of the dataset is copied). LeRobot's sampler still decides what is trained on and in which
+order (shuffling, epochs, resuming, `--dataset.episodes`), and LeRobot's normaliser then
+normalises the episodes.
+
+With ``--policy.window_loader=lerobot`` (``train_window`` windows only) LeRobot's loader builds
+the windows itself from ``delta_timestamps``, slower per sample but able to stream
+(``--dataset.streaming=true``); the step then sees windows already and passes them through.
 
 At inference (lerobot-eval, `select_action`) batches carry no dataset ``index``, and the step
 passes them through unchanged.
@@ -20,7 +25,6 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
@@ -35,123 +39,19 @@ from lerobot.processor import (
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_beac.configuration_beac import BEACConfig
-from lerobot_beac.dataset import load_episodes, recording_settings
+from lerobot_beac.dataset import recording_settings
+from lerobot_beac.episode_table import EpisodeTable
 from lerobot_beac.exploration import SweepExplorationConfig
 from lerobot_beac.modeling_beac import EPISODE_PAD_KEY
 
 logger = logging.getLogger(__name__)
 
 
-class EpisodeTable:
-    """Every episode of a dataset as padded tensors, indexed by LeRobot's global frame index.
-
-    Attributes:
-        state: (E, T_max, D) observations, zero past each episode's end.
-        action: (E, T_max, A) actions.
-        mode: (E, T_max) mode labels c_t (zeros if the dataset has none and none is needed).
-        length: (E,) episode lengths.
-    """
-
-    def __init__(self, episodes: list[dict[str, np.ndarray]]):
-        lengths = [len(ep["state"]) for ep in episodes]
-        t_max = max(lengths)
-        E, D, A = len(episodes), episodes[0]["state"].shape[1], episodes[0]["action"].shape[1]
-        self.state = torch.zeros(E, t_max, D)
-        self.action = torch.zeros(E, t_max, A)
-        self.mode = torch.zeros(E, t_max)
-        self.length = torch.tensor(lengths)
-        n_frames = max(int(ep["index"][-1]) for ep in episodes) + 1
-        self._episode_of = torch.full((n_frames,), -1, dtype=torch.long)
-        self._offset_of = torch.zeros(n_frames, dtype=torch.long)
-        for e, ep in enumerate(episodes):
-            T = len(ep["state"])
-            self.state[e, :T] = torch.from_numpy(ep["state"])
-            self.action[e, :T] = torch.from_numpy(ep["action"])
-            if "mode" in ep:
-                self.mode[e, :T] = torch.from_numpy(ep["mode"])
-            index = torch.from_numpy(ep["index"]).long()
-            self._episode_of[index] = e
-            self._offset_of[index] = torch.arange(T)
-
-    @classmethod
-    def from_dataset(
-        cls, repo_id: str | None, root: str, mode_key: str | None, min_length: int, k: int
-    ) -> EpisodeTable:
-        """Load and check a dataset: the label ``mode_key`` (None: not needed) must be 0/1, and
-        some episode must have at least ``min_length`` frames (the k-step decoders need t+k or
-        t-k); shorter ones are kept, with a warning, and only the masks see the difference."""
-        episodes = load_episodes(root, repo_id, OBS_STATE, mode_key)
-        if not episodes:
-            raise ValueError(f"The dataset at {root} has no episodes.")
-        if mode_key is not None:
-            labels = np.unique(np.concatenate([ep["mode"] for ep in episodes]))
-            if not set(labels.tolist()) <= {0.0, 1.0}:
-                raise ValueError(
-                    f"The mode label '{mode_key}' of {root} must be 0 (exploration policy) or 1 (task-oriented "
-                    f"action); found the values {labels[:10].tolist()}."
-                )
-        short = [i for i, ep in enumerate(episodes) if len(ep["state"]) < min_length]
-        if len(short) == len(episodes):
-            raise ValueError(
-                f"Every episode of {root} has fewer than {min_length} frames (the longest has "
-                f"{max(len(ep['state']) for ep in episodes)}), too short for the k = {k} step future/past "
-                "regularisers: they would have nothing to learn from. Lower --policy.k, or turn them off "
-                "(--policy.beta=0 --policy.gamma=0)."
-            )
-        if short:
-            # Their o_{t+k} / o_{t-k} lie outside the episode, so the masks leave them out of
-            # L_future and L_past; they still train L_action and L_mode.
-            logger.warning(
-                "BEAC: %d of %d episodes of %s have fewer than %d frames (episodes %s%s); they train the "
-                "action and mode heads but have no k = %d step targets for the future/past decoders.",
-                len(short),
-                len(episodes),
-                root,
-                min_length,
-                short[:10],
-                "..." if len(short) > 10 else "",
-                k,
-            )
-        return cls(episodes)
-
-    def windows(self, index: torch.Tensor, length: int | None = None) -> dict[str, torch.Tensor]:
-        """Training windows for the sampled global frame indices (B,).
-
-        ``length`` None: each frame's whole episode, padded to the longest of them. ``length`` L:
-        the L steps from the sampled frame on (robomimic's BC-RNN ``seq_length``), padded past
-        the episode's end, so that windows start anywhere in an episode and every frame is the
-        start of one. The padding mask is what the losses read, so the decoders' targets
-        t + k and t - k must lie inside the window.
-        """
-        index = index.long().cpu()
-        if index.max() >= len(self._episode_of) or (self._episode_of[index] < 0).any():
-            raise IndexError(
-                "A sampled frame index is not in the loaded dataset: was the dataset re-recorded?"
-            )
-        episode, offset = self._episode_of[index], self._offset_of[index]
-        if length is None:
-            start, steps = torch.zeros_like(offset), torch.arange(int(self.length[episode].max()))
-        else:
-            start, steps = offset, torch.arange(length)
-        t = start[:, None] + steps[None]  # (B, T) time index in each episode
-        is_pad = t >= self.length[episode][:, None]
-        t = t.clamp(max=self.state.shape[1] - 1)  # padded frames read a valid cell, then are masked
-        rows = episode[:, None]
-        return {
-            "state": self.state[rows, t],
-            "action": self.action[rows, t],
-            "mode": self.mode[rows, t] * ~is_pad,
-            "is_pad": is_pad,
-            "episode": episode,
-            "offset": offset,
-        }
-
-
 @ProcessorStepRegistry.register(name="beac_episode_windows")
 @dataclass
 class BEACEpisodeWindowStep(ProcessorStep):
     """Replace each sampled training frame by its whole episode (see the module docstring), or
-    by the ``window`` steps from it on.
+    by the ``burn_in`` steps before it and the ``window`` steps from it on.
 
     Outputs ``observation.state`` (B, T, D), ``action`` (B, T, A), the mode label (B, T) and
     ``observation.state_is_pad`` (B, T), True past each episode's end. Before replacing, it
@@ -164,6 +64,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
         min_episode_length, k: the k-step decoders need episodes this long (checked on load: shorter ones
             train the heads only, with a warning; a dataset with none this long is refused).
         window: None for whole episodes; L for L-step windows (`BEACConfig.train_window`).
+        burn_in: steps before each window that warm the belief's state (`BEACConfig.burn_in`).
     """
 
     repo_id: str | None = None
@@ -172,6 +73,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
     min_episode_length: int = 1
     k: int = 10
     window: int | None = None
+    burn_in: int = 0
 
     def __post_init__(self):
         self._table: EpisodeTable | None = None
@@ -187,9 +89,10 @@ class BEACEpisodeWindowStep(ProcessorStep):
                 self.repo_id, self.root, self.mode_key, self.min_episode_length, self.k
             )
             logger.info(
-                "BEAC: %d episodes of %s in memory for whole-episode training",
-                len(self._table.length),
+                "BEAC: %d episodes of %s memory-mapped for %s",
+                len(self._table),
                 self.root,
+                "whole-episode training" if self.window is None else f"{self.window}-step training windows",
             )
         return self._table
 
@@ -198,11 +101,11 @@ class BEACEpisodeWindowStep(ProcessorStep):
         complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
         state = observation.get(OBS_STATE)
         if "index" not in complementary or state is None or state.ndim != 2:
-            return transition  # inference, or already whole episodes
+            return transition  # inference, or windows already (LeRobot's loader, window_loader=lerobot)
         table = self._load()
-        w = table.windows(complementary["index"], self.window)
-        loaded = table.state[w["episode"], w["offset"]]
-        if not torch.allclose(loaded, state.detach().cpu().float(), atol=1e-5):
+        w = table.windows(complementary["index"], self.window, self.burn_in)
+        sampled = torch.arange(len(w["frame"])), w["frame"]  # where each sampled frame is in its window
+        if not torch.allclose(w["state"][sampled], state.detach().cpu().float(), atol=1e-5):
             raise ValueError(
                 "The frames LeRobot loaded do not match the in-memory episodes at the same index; "
                 f"the dataset at {self.root} changed since the table was loaded."
@@ -213,7 +116,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
                     f"The batch has no mode label '{self.mode_key}': it did not survive LeRobot's loader."
                 )
             label = torch.as_tensor(observation[self.mode_key]).reshape(-1).cpu().float()
-            if not torch.equal(table.mode[w["episode"], w["offset"]], label):
+            if not torch.equal(w["mode"][sampled], label):
                 raise ValueError(
                     "The mode labels in the batch do not match the in-memory episodes at the same index."
                 )
@@ -233,6 +136,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
             "min_episode_length": self.min_episode_length,
             "k": self.k,
             "window": self.window,
+            "burn_in": self.burn_in,
         }
 
     def transform_features(
@@ -242,11 +146,32 @@ class BEACEpisodeWindowStep(ProcessorStep):
 
 
 def check_exploration_matches(config: BEACConfig, features: dict) -> None:
-    """Refuse to train a switching policy whose sweep differs from the one the data was recorded
-    with (beac-record keeps it with the dataset's features): at test time the policy would explore
-    differently from its demonstrations, and nothing else would notice."""
+    """Refuse to train a switching policy whose exploration differs from the one the data was
+    recorded with (beac-record and beac-teleop keep it with the dataset's features: the sweep's
+    parameters, or an explicit action table): at test time the policy would explore differently
+    from its demonstrations, and nothing else would notice. A table given for data recorded with
+    the sweep is the user's choice, and not checked."""
     settings = recording_settings(features)
-    if settings is None or not config.use_mode_switching or config.exploration_table is not None:
+    if settings is None or not config.use_mode_switching:
+        return
+    table = settings["exploration"].get("table")
+    if table is not None:
+        recorded = torch.tensor(table, dtype=torch.float32)
+        given = None if config.exploration_table is None else torch.tensor(config.exploration_table)
+        if given is None or not torch.equal(given.float(), recorded):
+            raise ValueError(
+                f"The dataset was recorded with an exploration table of {recorded.shape[0]} actions of "
+                f"{recorded.shape[1]} values, and the policy's is "
+                + (
+                    "not given (it would run the sweep)"
+                    if given is None
+                    else f"another ({tuple(given.shape)})"
+                )
+                + ". Train with the table file it was recorded with: "
+                '--policy.exploration_table="$(cat TABLE.json)".'
+            )
+        return
+    if config.exploration_table is not None:
         return
     recorded = SweepExplorationConfig.from_dict(settings["exploration"]).to_dict()
     if SweepExplorationConfig.from_dict(config.exploration).to_dict() != recorded:
@@ -282,6 +207,7 @@ def make_beac_pre_post_processors(
         min_episode_length=config.min_episode_length,
         k=config.k,
         window=config.train_window,
+        burn_in=config.burn_in,
     )
     return make_policy_processor_pipelines(
         input_steps=[

@@ -89,7 +89,8 @@ def test_a_misaligned_or_lost_label_fails(recorded_dataset):
     raw = _batch(dataset, [3, 40])
     preprocessor(raw)  # loads the table
     windows = preprocessor.steps[0]
-    windows._table.mode[:] = 1.0 - windows._table.mode  # labels no longer those of the frames
+    label = windows._table.columns["mode"]
+    label.chunks = [1.0 - chunk for chunk in label.chunks]  # labels no longer those of the frames
     with pytest.raises(ValueError, match="mode labels in the batch do not match"):
         preprocessor(_batch(dataset, [3, 40]))
     without_label = {k: v for k, v in _batch(dataset, [3, 40]).items() if k != MODE_KEY}
@@ -195,13 +196,18 @@ def test_decoder_errors_add_up_to_the_decoder_losses(recorded_dataset, tmp_path)
     errors = decoder_errors(tmp_path, root, REPO_ID)
     assert len(errors.future_mse) == len(errors.past_r2) == 12
 
-    table = EpisodeTable.from_dataset(REPO_ID, str(root), MODE_KEY, min_length=1, k=5)
-    valid = torch.arange(table.state.shape[1])[None] < table.length[:, None]
+    episodes = EpisodeTable.from_dataset(REPO_ID, str(root), MODE_KEY, min_length=1, k=5).episodes()
+    valid = ~episodes["is_pad"]
     batch = preprocessor(
-        {OBS_STATE: table.state, ACTION: table.action, MODE_KEY: table.mode, EPISODE_PAD_KEY: ~valid}
+        {
+            OBS_STATE: episodes["state"],
+            ACTION: episodes["action"],
+            MODE_KEY: episodes["mode"],
+            EPISODE_PAD_KEY: ~valid,
+        }
     )
     with torch.no_grad():
-        losses = policy.model.losses(batch[OBS_STATE], batch[ACTION], table.mode, valid.float())
+        losses = policy.model.losses(batch[OBS_STATE], batch[ACTION], episodes["mode"], valid.float())
     assert sum(errors.future_mse) == pytest.approx(losses["future"].item(), rel=1e-4)
     assert sum(errors.past_mse) == pytest.approx(losses["past"].item(), rel=1e-4)
 
