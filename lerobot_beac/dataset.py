@@ -35,11 +35,13 @@ described by one set of settings anyway).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from gym_invisible_push import ACTION_DIM, ACTION_NAMES, OBS_DIM, STATE_NAMES
+from gym_invisible_push import ACTION_DIM, ACTION_NAMES, ENV_ID, OBS_DIM, STATE_NAMES, TASK_DESCRIPTION
 
 MODE_KEY = "observation.mode"
 FPS = 25  # the env's control rate: 20 physics substeps of 2 ms
@@ -58,8 +60,6 @@ SEED_KEY = "beac.env_seed"
 SETTINGS_KEY = "beac_recording"
 
 
-def load_episodes(
-    root,
 def check_training_features(
     dataset: LeRobotDataset, state_key: str = OBS_STATE, mode_key: str | None = MODE_KEY
 ) -> None:
@@ -78,6 +78,8 @@ def check_training_features(
             )
 
 
+def load_episodes(
+    root,
     repo_id: str = "local/invisible_push",
     state_key: str = OBS_STATE,
     mode_key: str | None = MODE_KEY,
@@ -104,20 +106,59 @@ def check_training_features(
     return episodes
 
 
+MODE_FEATURE = {"dtype": "float32", "shape": (1,), "names": ["mode"]}
+
+
 def invisible_push_features() -> dict[str, dict]:
     return {
         OBS_STATE: {"dtype": "float32", "shape": (OBS_DIM,), "names": list(STATE_NAMES)},
         ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
-        MODE_KEY: {"dtype": "float32", "shape": (1,), "names": ["mode"]},
+        MODE_KEY: dict(MODE_FEATURE),
     }
 
 
-def recording_features(settings: dict) -> dict[str, dict]:
-    """The features of a beac-record dataset: `invisible_push_features` and the env seed, whose
-    entry also keeps the recording ``settings`` (JSON-compatible), so that both survive LeRobot's
-    dataset tools."""
+@dataclass(frozen=True)
+class DatasetSpec:
+    """What the frames of a recording hold and what made them: the invisible-push sim by default.
+
+    A LeRobot robot gives its own (`lerobot_beac.robot_world.RobotWorld.spec`): its state and
+    action vectors as LeRobot's `hw_to_dataset_features` makes them, its control rate, its name as
+    the dataset's ``robot_type``, and an ``env_id`` that says no sim can replay it.
+
+    Attributes:
+        features: ``observation.state``, ``action`` and the mode label (LeRobot feature dicts).
+        fps: the control rate, the dataset's fps.
+        robot_type: the dataset's ``robot_type``.
+        env_id: what made the episodes, kept in the recording's settings (a resume must match it).
+        task: the task description of every frame.
+    """
+
+    features: dict[str, dict] = field(default_factory=invisible_push_features)
+    fps: int = FPS
+    robot_type: str = ROBOT_TYPE
+    env_id: str = ENV_ID
+    task: str = TASK_DESCRIPTION
+
+    def mismatches(self, features: dict[str, dict], fps: int) -> list[str]:
+        """How a dataset's ``features`` and ``fps`` differ from these (empty if they agree)."""
+        problems = [f"fps {fps}, not {self.fps}"] if fps != self.fps else []
+        for key, feature in self.features.items():
+            stored = features.get(key)
+            if stored is None:
+                problems.append(f"no '{key}'")
+            elif tuple(stored["shape"]) != tuple(feature["shape"]) or list(stored.get("names") or []) != list(
+                feature["names"]
+            ):
+                problems.append(f"'{key}' of shape {tuple(stored['shape'])} names {stored.get('names')}")
+        return problems
+
+
+def recording_features(settings: dict, spec: DatasetSpec | None = None) -> dict[str, dict]:
+    """The features of a beac-record (or beac-teleop) dataset: those of ``spec`` (the sim's by
+    default) and the env seed, whose entry also keeps the recording ``settings``
+    (JSON-compatible), so that both survive LeRobot's dataset tools."""
     seed = {"dtype": "int64", "shape": (1,), "names": ["env_seed"], "info": {SETTINGS_KEY: settings}}
-    return {**invisible_push_features(), SEED_KEY: seed}
+    return {**(spec or DatasetSpec()).features, SEED_KEY: seed}
 
 
 def recording_settings(features: dict[str, dict]) -> dict | None:

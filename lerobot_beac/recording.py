@@ -60,12 +60,12 @@ from gym_invisible_push import ENV_ID, MAX_EPISODE_STEPS, TASK_DESCRIPTION
 from gym_invisible_push.layout import resolve_layout
 from lerobot_beac import durable
 from lerobot_beac.dataset import (
-    FPS,
     MODE_KEY,
     RECORDING_INFO_PATH,
     ROBOT_TYPE,
     SEED_KEY,
     VIDEO_BACKEND,
+    DatasetSpec,
     episode_seeds,
     invisible_push_features,
     recording_features,
@@ -109,15 +109,21 @@ class RecordingConfig:
             None: the default.
         exploration: overrides of the sweep's parameters (`SweepExplorationConfig` fields), e.g.
             ``{"num_lanes": 5, "sweep_length": 0.44}``; None: the default pattern.
+        exploration_table: instead of the sweep, an explicit exploration policy: a list of
+            actions cycled in order (a robot's, designed with ``beac-teleop --design-exploration``);
+            kept in the settings as ``{"table": [...]}``, which training checks against
+            ``--policy.exploration_table``.
         max_episode_steps: the env's step limit (truncation); None: the registered 200.
         durable: make every saved episode durable (`lerobot_beac.durable`); False leaves LeRobot's
             own buffering, under which a hard kill makes the whole dataset unreadable (kept for
             ``benchmarks/record_speed.py``, which measures what durability costs).
+        spec: what the frames hold and what made them (`DatasetSpec`): the sim's by default, a
+            LeRobot robot's for beac-teleop on a robot; a resume must have the same.
 
-    The last three are kept in the recording's settings (`env_kwargs`, `exploration`), so that
-    a resume must use them and a replay rebuilds the same env. Values at their defaults add
-    nothing to ``env_kwargs``: a default recording's settings are those of datasets recorded
-    before these options existed.
+    ``layout``, ``exploration`` (or ``exploration_table``) and ``max_episode_steps`` are kept in
+    the recording's settings (`env_kwargs`, `exploration`), so that a resume must use them and a
+    replay rebuilds the same env. Values at their defaults add nothing to ``env_kwargs``: a
+    default recording's settings are those of datasets recorded before these options existed.
     """
 
     repo_id: str
@@ -132,6 +138,8 @@ class RecordingConfig:
     exploration: dict | None = None
     max_episode_steps: int | None = None
     durable: bool = True
+    exploration_table: list[list[float]] | None = None
+    spec: DatasetSpec = field(default_factory=DatasetSpec)
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -166,10 +174,37 @@ class RecordingConfig:
         return kwargs
 
     def exploration_settings(self) -> dict:
-        """The sweep's parameters, all of them, as the recording's settings keep them."""
+        """The sweep's parameters, all of them, as the recording's settings keep them; or the
+        explicit table, as ``{"table": [[...], ...]}``."""
+        if self.exploration_table is not None:
+            if self.exploration is not None:
+                raise ValueError("give the sweep's parameters or an explicit table, not both")
+            return {"table": exploration_table_settings(self.exploration_table)}
         if self.exploration is not None and not isinstance(self.exploration, dict):
             raise ValueError(f"expected a dict of SweepExplorationConfig fields, got {self.exploration!r}")
         return SweepExplorationConfig.from_dict(self.exploration or {}).to_dict()
+
+
+def exploration_table_settings(table) -> list[list[float]]:
+    """An action table as the recording's settings (and a table file) keep it: a non-empty list of
+    actions of one size, each value the shortest decimal of its float32 (as the policy holds it).
+
+    Raises:
+        ValueError: not such a list, or a value that is not a finite number.
+    """
+    try:
+        actions = np.asarray(table, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"an exploration table is a list of actions of one size, got {table!r:.200}"
+        ) from None
+    if actions.ndim != 2 or len(actions) == 0 or actions.shape[1] == 0:
+        raise ValueError(
+            f"an exploration table is a non-empty list of actions of one size, got shape {actions.shape}"
+        )
+    if not np.isfinite(actions).all():
+        raise ValueError("the exploration table holds a value that is not a finite number")
+    return [[float(str(value)) for value in action] for action in actions]
 
 
 @dataclass
@@ -494,9 +529,13 @@ def _open_dataset(
     _catch_up_sidecar(cfg.root, cfg.repo_id, repaired=damage is not None)
     info, derived = read_recording(cfg.root, cfg.repo_id)
     _check_same_settings(cfg, info, env_kwargs, derived, ignore)
-    missing = set(invisible_push_features()) - set(load_info(cfg.root).features)
-    if missing:
-        raise RecordingError(f"Cannot resume {cfg.root}: it lacks the features {sorted(missing)}.")
+    stored = load_info(cfg.root)
+    differences = cfg.spec.mismatches(stored.features, stored.fps)
+    if differences:
+        raise RecordingError(
+            f"Cannot resume {cfg.root}: its frames are not those this recording makes "
+            f"({'; '.join(differences)}). Resume with the same robot and settings, or record into a new --root."
+        )
     if derived:
         info.seed = max(info.seed, cfg.seed)
         logger.warning(
@@ -597,13 +636,16 @@ def _catch_up_sidecar(root: Path, repo_id: str, repaired: bool) -> None:
 def _create_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo]:
     if cfg.root.exists():
         cfg.root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
-    info = RecordingInfo(seed=cfg.seed, env_kwargs=env_kwargs, exploration=cfg.exploration_settings())
+    spec = cfg.spec
+    info = RecordingInfo(
+        seed=cfg.seed, env_id=spec.env_id, env_kwargs=env_kwargs, exploration=cfg.exploration_settings()
+    )
     dataset = LeRobotDataset.create(
         repo_id=cfg.repo_id,
-        fps=FPS,
-        features=recording_features(info.settings()),
+        fps=spec.fps,
+        features=recording_features(info.settings(), spec),
         root=cfg.root,
-        robot_type=ROBOT_TYPE,
+        robot_type=spec.robot_type,
         use_videos=False,
         video_backend=VIDEO_BACKEND,
     )
@@ -623,7 +665,7 @@ def _check_same_settings(
     are not compared (beac-teleop: the seed and the scripted demonstrator's gains)."""
     pairs = [
         ("seed", info.seed, cfg.seed),
-        ("env_id", info.env_id, ENV_ID),
+        ("env_id", info.env_id, cfg.spec.env_id),
         ("env_kwargs", info.env_kwargs, env_kwargs),
         ("exploration", info.exploration, cfg.exploration_settings()),
         ("demonstrator", info.demonstrator, asdict(DemonstratorConfig())),
@@ -688,14 +730,16 @@ def open_recording(
     return dataset, info, derived
 
 
-def episode_frame(state: np.ndarray, action: np.ndarray, mode: int, episode_columns: dict) -> dict:
+def episode_frame(
+    state: np.ndarray, action: np.ndarray, mode: int, episode_columns: dict, task: str = TASK_DESCRIPTION
+) -> dict:
     """One frame of a BEAC dataset: o_t, a_t, the mode label c_t, the task and the episode's
     seed column (``episode_columns``, empty in datasets recorded before it existed)."""
     return {
         OBS_STATE: state,
         ACTION: action,
         MODE_KEY: np.array([mode], dtype=np.float32),
-        "task": TASK_DESCRIPTION,
+        "task": task,
         **episode_columns,
     }
 
