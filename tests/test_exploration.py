@@ -4,7 +4,13 @@ import pytest
 import torch
 
 from gym_invisible_push import DEFAULT_LAYOUT, ENV_ID, WIDE_REGION, resolve_layout
-from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
+from lerobot_beac.exploration import (
+    ExplorationPolicy,
+    ProbeExplorationConfig,
+    SweepExplorationConfig,
+    exploration_config,
+    exploration_spec,
+)
 
 
 def test_action_table_shape_bounds_and_closed_cycle():
@@ -109,3 +115,41 @@ def test_wide_region_cycle_touches_the_object_anywhere_in_its_region(corner):
         pytest.fail(f"no contact with an object at {xy} in one exploration cycle")
     finally:
         env.close()
+
+
+def test_probe_pattern_taps_both_sides_and_returns_to_its_start():
+    cfg = ProbeExplorationConfig()
+    policy = ExplorationPolicy(cfg)
+    table = policy.action_table
+    assert np.linalg.norm(table, axis=1).max() <= cfg.step_size + 1e-6
+    np.testing.assert_allclose(table.sum(0), 0.0, atol=1e-6)  # back at the touch point after one cycle
+    path = np.cumsum(table, axis=0)
+    tap_ends = [
+        path[i]
+        for i in range(len(table) - 1)
+        if policy.segment_names[i] == "tap" != policy.segment_names[i + 1]
+    ]
+    np.testing.assert_allclose(
+        np.array(tap_ends)[:, :2],
+        [[cfg.reach - cfg.backoff, cfg.offset], [cfg.reach - cfg.backoff, -cfg.offset]],
+        atol=1e-6,
+    )
+    assert np.all(path[:, 2] == 0.0)  # in the plane of the sweep's forward pass
+
+
+def test_exploration_specs_and_own_mode_phases():
+    assert exploration_spec({"type": "probe"}) == {"type": "probe", **ProbeExplorationConfig().to_dict()}
+    assert exploration_spec({"type": "sweep", "num_lanes": 4})["num_lanes"] == 4
+    with pytest.raises(ValueError, match="with a 'type' among"):
+        exploration_config({"kind": "probe"})
+    with pytest.raises(ValueError, match="Unknown probe parameters"):
+        exploration_config({"type": "probe", "depth": 0.1})
+    with pytest.raises(ValueError, match="backoff must be positive"):
+        ProbeExplorationConfig(backoff=0.0)
+    assert (
+        ExplorationPolicy.advance(4, 2, own_mode=2) == 5 and ExplorationPolicy.advance(4, 0, own_mode=2) == 4
+    )
+    table = ExplorationPolicy.for_spec(4, {"type": "probe"})
+    assert table.shape == (ExplorationPolicy(ProbeExplorationConfig()).cycle_length, 4) and np.all(
+        table[:, 3] == 0
+    )
