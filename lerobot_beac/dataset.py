@@ -3,6 +3,16 @@
 Each frame t holds the observation o_t, the action a_t taken after it, and the mode label c_t
 (0: the exploration policy chose a_t, 1: the demonstrator's task-oriented action).
 
+More than two modes (M > 2, issue 9): c_t = 0 stays the first exploration policy (the sweep)
+and c_t = 1 the task-oriented action, in every dataset; the further exploration policies take
+the values 2, ..., M - 1 (the probe of `lerobot_beac.exploration` is 2). So "1 = the
+demonstrator's own action" holds whatever M is, a binary dataset is the special case M = 2
+with the same values, and everything that asks "was the task policy in control?" (L_action's
+mask, the switch step, the offline metrics) reads ``c_t == 1`` alike. The recording settings
+name the values (``mode_names``, e.g. ``["sweep", "task", "probe"]``) and the exploration
+policy of each value >= 2 (``extra_exploration``); binary recordings have neither key, so their
+settings are those of recordings made before M > 2 existed.
+
 The mode label is stored as ``observation.mode``, float32, shape (1,). It is *not* an
 observation, and BEAC never feeds it to the network as one; the name is chosen for how
 LeRobot treats keys:
@@ -42,6 +52,10 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from gym_invisible_push import ACTION_DIM, ACTION_NAMES, OBS_DIM, STATE_NAMES
 
 MODE_KEY = "observation.mode"
+# Values of the mode label c_t: the first exploration policy, the task-oriented action; the
+# further exploration policies of an M-mode dataset take FIRST_EXTRA_MODE, ..., M - 1.
+EXPLORATION, TASK, FIRST_EXTRA_MODE = 0, 1, 2
+BINARY_MODE_NAMES = ("exploration", "task")
 FPS = 25  # the env's control rate: 20 physics substeps of 2 ms
 ROBOT_TYPE = "fetch_mocap"
 # These datasets hold no video. Naming the decoder keeps LeRobot from probing torchcodec, which
@@ -110,6 +124,13 @@ def recording_features(settings: dict) -> dict[str, dict]:
     dataset tools."""
     seed = {"dtype": "int64", "shape": (1,), "names": ["env_seed"], "info": {SETTINGS_KEY: settings}}
     return {**invisible_push_features(), SEED_KEY: seed}
+
+
+def recorded_modes(settings: dict | None) -> tuple[list[str], list[dict]]:
+    """The mode names and the exploration policies of the values >= 2 kept in recording
+    ``settings``: (``BINARY_MODE_NAMES``, []) for a binary recording (or none)."""
+    settings = settings or {}
+    return list(settings.get("mode_names", BINARY_MODE_NAMES)), list(settings.get("extra_exploration", []))
 
 
 def recording_settings(features: dict[str, dict]) -> dict | None:

@@ -11,6 +11,12 @@ As in the paper's simulation experiment, it plays the role of the human of Alg. 
 
 The switch is one-way within an episode: after first contact the demonstrator knows where the
 object is and keeps pushing (circling back behind it if it slides off the tool).
+
+With a ``probe`` exploration policy (three modes, issue 9; beac-record ``--probe``) the first
+touch hands over to the probe instead, c_t = 2: the short local probing pattern of
+`lerobot_beac.exploration.ProbeExplorationConfig`, run once from the touch point (its own phase
+from 0 to its cycle length), and only then to the push, c_t = 1. The sequence is
+sweep (0) -> probe (2) -> push (1), each switch once.
 """
 
 from __future__ import annotations
@@ -19,9 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_beac.dataset import EXPLORATION, FIRST_EXTRA_MODE, TASK
 from lerobot_beac.exploration import ExplorationPolicy
 
-EXPLORATION, TASK = 0, 1  # values of the mode label c_t
+PROBE = FIRST_EXTRA_MODE  # the mode of the probe, with three modes
+PROBE_MODE_NAMES = ("sweep", "task", "probe")  # the label values 0, 1, 2 of a recording with the probe
 
 
 @dataclass(frozen=True)
@@ -56,32 +64,48 @@ class DemonstratorConfig:
 
 
 class ScriptedDemonstrator:
-    """Mode-switching demonstrator: `act(obs)` returns (a_t, c_t) for the current step."""
+    """Mode-switching demonstrator: `act(obs)` returns (a_t, c_t) for the current step.
+
+    Args:
+        env: the `InvisiblePush-v0` env (read for the oracle object position).
+        exploration: the sweep, mode 0 (default: the default sweep).
+        config: gains and thresholds.
+        probe: an exploration policy run once between the first touch and the push, mode 2
+            (None: two modes, the paper's demonstrator).
+    """
 
     def __init__(
         self,
         env,
         exploration: ExplorationPolicy | None = None,
         config: DemonstratorConfig | None = None,
+        probe: ExplorationPolicy | None = None,
     ):
         self.env = env.unwrapped  # oracle access to the simulation
         self.layout = self.env.layout
         self.exploration = exploration or ExplorationPolicy()
         self.config = config or DemonstratorConfig()
+        self.probe = probe
         self.reset()
 
     def reset(self) -> None:
         self.mode = EXPLORATION
-        self.phase = 0  # exploration phase: steps the exploration policy has been in control
+        self.phase = 0  # sweep phase: steps the sweep has been in control
+        self.probe_phase = 0  # probe phase: steps the probe has been in control
 
     def act(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, int]:
         if self.mode == EXPLORATION and self._feels_object(obs["agent_pos"]):
-            self.mode = TASK
+            self.mode = TASK if self.probe is None else PROBE
+        if self.mode == PROBE and self.probe_phase >= self.probe.cycle_length:
+            self.mode = TASK  # one probing cycle done: the object is localised
         if self.mode == EXPLORATION:
             action = self.exploration.action(self.phase)
+        elif self.mode == PROBE:
+            action = self.probe.action(self.probe_phase)
         else:
             action = self._push_action(obs["agent_pos"])
         self.phase = ExplorationPolicy.advance(self.phase, self.mode)
+        self.probe_phase = ExplorationPolicy.advance(self.probe_phase, self.mode, own_mode=PROBE)
         return np.asarray(action, dtype=np.float32), self.mode
 
     # ------------------------------------------------------------------ mode switching
@@ -127,21 +151,27 @@ class ScriptedDemonstrator:
 def run_episode(env, demonstrator: ScriptedDemonstrator, seed: int | None = None, on_step=None) -> dict:
     """Roll out one demonstration; ``on_step(obs, action, mode)`` is called for every frame.
 
-    Returns a summary: success, number of frames, and the step at which the mode switched
-    (None if it never did).
+    Returns a summary: success, number of frames, and the step at which the mode switched to
+    the task-oriented action (None if it never did); with a probe also ``probe_step``, the step
+    at which the probe took over.
     """
     obs, info = env.reset(seed=seed)
     demonstrator.reset()
-    frames, switch_step, success = 0, None, False
+    frames, switch_step, probe_step, success = 0, None, None, False
     while True:
         action, mode = demonstrator.act(obs)
         if on_step is not None:
             on_step(obs, action, mode)
         if mode == TASK and switch_step is None:
             switch_step = frames
+        if mode == PROBE and probe_step is None:
+            probe_step = frames
         obs, _, terminated, truncated, info = env.step(action)
         frames += 1
         if terminated or truncated:
             success = bool(info["is_success"])
             break
-    return {"success": success, "frames": frames, "switch_step": switch_step}
+    summary = {"success": success, "frames": frames, "switch_step": switch_step}
+    if demonstrator.probe is not None:
+        summary["probe_step"] = probe_step
+    return summary

@@ -71,8 +71,20 @@ from lerobot_beac.dataset import (
     recording_features,
     recording_settings,
 )
-from lerobot_beac.demonstrator import DemonstratorConfig, ScriptedDemonstrator, run_episode
-from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
+from lerobot_beac.demonstrator import (
+    PROBE,
+    PROBE_MODE_NAMES,
+    TASK,
+    DemonstratorConfig,
+    ScriptedDemonstrator,
+    run_episode,
+)
+from lerobot_beac.exploration import (
+    ExplorationPolicy,
+    SweepExplorationConfig,
+    exploration_config,
+    exploration_spec,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -110,14 +122,17 @@ class RecordingConfig:
         exploration: overrides of the sweep's parameters (`SweepExplorationConfig` fields), e.g.
             ``{"num_lanes": 5, "sweep_length": 0.44}``; None: the default pattern.
         max_episode_steps: the env's step limit (truncation); None: the registered 200.
+        probe: record the three-mode demonstrator (issue 9): sweep (c_t = 0) until the first touch,
+            the local probing pattern (c_t = 2) once, then the push (c_t = 1); a dict of
+            `ProbeExplorationConfig` overrides (``{}``: the default probe). None: the paper's two modes.
         durable: make every saved episode durable (`lerobot_beac.durable`); False leaves LeRobot's
             own buffering, under which a hard kill makes the whole dataset unreadable (kept for
             ``benchmarks/record_speed.py``, which measures what durability costs).
 
-    The last three are kept in the recording's settings (`env_kwargs`, `exploration`), so that
-    a resume must use them and a replay rebuilds the same env. Values at their defaults add
-    nothing to ``env_kwargs``: a default recording's settings are those of datasets recorded
-    before these options existed.
+    The task options are kept in the recording's settings (`env_kwargs`, `exploration`, and with
+    ``probe`` the ``mode_names`` and ``extra_exploration``), so that a resume must use them and a
+    replay rebuilds the same env. Values at their defaults add nothing: a default recording's
+    settings are those of datasets recorded before these options existed.
     """
 
     repo_id: str
@@ -131,6 +146,7 @@ class RecordingConfig:
     layout: dict | None = None
     exploration: dict | None = None
     max_episode_steps: int | None = None
+    probe: dict | None = None
     durable: bool = True
 
     def __post_init__(self):
@@ -145,7 +161,11 @@ class RecordingConfig:
             raise RecordingError(
                 f"max_episode_steps must be an integer >= 1, got {self.max_episode_steps!r}."
             )
-        for name, check in [("layout", self.env_kwargs), ("exploration", self.exploration_settings)]:
+        for name, check in [
+            ("layout", self.env_kwargs),
+            ("exploration", self.exploration_settings),
+            ("probe", self.mode_settings),
+        ]:
             try:
                 check()
             except (ValueError, TypeError) as err:
@@ -171,6 +191,18 @@ class RecordingConfig:
             raise ValueError(f"expected a dict of SweepExplorationConfig fields, got {self.exploration!r}")
         return SweepExplorationConfig.from_dict(self.exploration or {}).to_dict()
 
+    def mode_settings(self) -> dict:
+        """The mode names and the exploration policies of c_t >= 2 as the settings keep them:
+        nothing for the paper's two modes."""
+        if self.probe is None:
+            return {}
+        if not isinstance(self.probe, dict):
+            raise ValueError(f"expected a dict of ProbeExplorationConfig fields, got {self.probe!r}")
+        return {
+            "mode_names": list(PROBE_MODE_NAMES),
+            "extra_exploration": [exploration_spec({"type": "probe", **self.probe})],
+        }
+
 
 @dataclass
 class RecordingInfo:
@@ -189,6 +221,12 @@ class RecordingInfo:
     # seed, outcome, frames, duration, switch step, peak force, operator and start time. Their
     # saved episodes are also in `episodes`, with the same per-episode entries added.
     teleop_attempts: list[dict] = field(default_factory=list)
+    # More than two modes (absent, None, for the paper's two): what each value of c_t means, and
+    # the exploration policy of each c_t >= 2 (`lerobot_beac.dataset`).
+    mode_names: list[str] | None = None
+    extra_exploration: list[dict] | None = None
+    # A dataset made by `lerobot_beac.fold_modes` from another: the source's modes and the fold.
+    folded: dict | None = None
 
     @classmethod
     def load(cls, root: Path) -> RecordingInfo:
@@ -233,6 +271,7 @@ class RecordingInfo:
             env_kwargs=settings["env_kwargs"],
             exploration=settings["exploration"],
             demonstrator=settings["demonstrator"],
+            **{name: settings[name] for name in _OPTIONAL_SETTINGS if name in settings},
             episodes=[
                 {"episode_index": i, "seed": seed, "frames": length}
                 for i, (seed, length) in enumerate(zip(seeds, lengths, strict=True))
@@ -241,12 +280,17 @@ class RecordingInfo:
         )
 
     def settings(self) -> dict:
-        """What made every episode what it is, kept with the seed feature (`recording_features`)."""
-        return {name: getattr(self, name) for name in _SETTINGS_FIELDS}
+        """What made every episode what it is, kept with the seed feature (`recording_features`);
+        the optional fields only where set, so that binary recordings' are as they always were."""
+        optional = {
+            name: getattr(self, name) for name in _OPTIONAL_SETTINGS if getattr(self, name) is not None
+        }
+        return {**{name: getattr(self, name) for name in _SETTINGS_FIELDS}, **optional}
 
     def save(self, root: Path) -> None:
+        data = {k: v for k, v in asdict(self).items() if not (k in _OPTIONAL_SETTINGS and v is None)}
         # atomic and synced: an interruption never leaves a half-written file
-        durable.write_atomically(Path(root) / RECORDING_INFO_PATH, json.dumps(asdict(self), indent=2))
+        durable.write_atomically(Path(root) / RECORDING_INFO_PATH, json.dumps(data, indent=2))
 
 
 # What `RecordingInfo.load` accepts, field by field (JSON types: no tuples, bool is not an int).
@@ -261,9 +305,14 @@ _SIDECAR_TYPES = {
     "failed_seeds": list,
     "format": int,
     "teleop_attempts": list,
+    "mode_names": list,
+    "extra_exploration": list,
+    "folded": dict,
 }
 # The part of it that made every episode what it is; kept with the seed feature as well.
 _SETTINGS_FIELDS = ("format", "env_id", "env_kwargs", "exploration", "demonstrator")
+# ... and the part of it that only recordings with more than two modes (or folded ones) have.
+_OPTIONAL_SETTINGS = ("mode_names", "extra_exploration", "folded")
 _EPISODE_KEYS = ("episode_index", "seed")  # what the readers of an entry of `episodes` rely on
 
 
@@ -311,6 +360,9 @@ def _settings_problem(settings) -> str | None:
     for name in _SETTINGS_FIELDS:
         if not _is_a(settings.get(name), _SIDECAR_TYPES[name]):
             return f"'{name}' missing or not a {_SIDECAR_TYPES[name].__name__}"
+    for name in _OPTIONAL_SETTINGS:
+        if name in settings and not _is_a(settings[name], _SIDECAR_TYPES[name]):
+            return f"'{name}' not a {_SIDECAR_TYPES[name].__name__}"
     return None
 
 
@@ -528,7 +580,8 @@ def _check_settings_before_repair(
     settings = recording_settings(damage.info["features"])
     if settings is None or _settings_problem(settings):
         raise RecordingError(_nothing_says_how(cfg.root, DatasetInfo.from_dict(damage.info)))
-    info = RecordingInfo(seed=cfg.seed, **{name: settings[name] for name in _SETTINGS_FIELDS})
+    names = [*_SETTINGS_FIELDS, *(name for name in _OPTIONAL_SETTINGS if name in settings)]
+    info = RecordingInfo(seed=cfg.seed, **{name: settings[name] for name in names})
     _check_same_settings(cfg, info, env_kwargs, derived=True, ignore=ignore)
 
 
@@ -577,7 +630,7 @@ def _catch_up_sidecar(root: Path, repo_id: str, repaired: bool) -> None:
         for index, seed in zip(range(listed, total), new, strict=True):
             episode = dataset.meta.episodes[index]
             labels = modes[int(episode["dataset_from_index"]) : int(episode["dataset_to_index"])]
-            switch = np.flatnonzero(labels == 1)
+            switch, probe = np.flatnonzero(labels == TASK), np.flatnonzero(labels == PROBE)
             info.failed_seeds += list(range(info.seed + info.attempts, seed))
             info.attempts = seed - info.seed + 1
             info.episodes.append(
@@ -586,6 +639,7 @@ def _catch_up_sidecar(root: Path, repo_id: str, repaired: bool) -> None:
                     "seed": seed,
                     "frames": int(episode["length"]),
                     "switch_step": int(switch[0]) if len(switch) else None,
+                    **({"probe_step": int(probe[0]) if len(probe) else None} if info.mode_names else {}),
                 }
             )
         logger.info(
@@ -597,7 +651,9 @@ def _catch_up_sidecar(root: Path, repo_id: str, repaired: bool) -> None:
 def _create_dataset(cfg: RecordingConfig, env_kwargs: dict) -> tuple[LeRobotDataset, RecordingInfo]:
     if cfg.root.exists():
         cfg.root.rmdir()  # an empty folder: LeRobotDataset.create wants to make it itself
-    info = RecordingInfo(seed=cfg.seed, env_kwargs=env_kwargs, exploration=cfg.exploration_settings())
+    info = RecordingInfo(
+        seed=cfg.seed, env_kwargs=env_kwargs, exploration=cfg.exploration_settings(), **cfg.mode_settings()
+    )
     dataset = LeRobotDataset.create(
         repo_id=cfg.repo_id,
         fps=FPS,
@@ -621,12 +677,21 @@ def _check_same_settings(
     """A resume must make its episodes as the dataset's were made. A derived dataset has no first
     seed to compare (its next seed follows from the seeds it holds). Settings named in ``ignore``
     are not compared (beac-teleop: the seed and the scripted demonstrator's gains)."""
+    if info.folded is not None:
+        raise RecordingError(
+            f"Cannot resume {cfg.root}: its mode labels were folded from another dataset "
+            f"({info.folded}), so new episodes recorded into it would be labelled otherwise. Resume the "
+            "source dataset, and fold it again (beac-fold-modes)."
+        )
+    modes = cfg.mode_settings()
     pairs = [
         ("seed", info.seed, cfg.seed),
         ("env_id", info.env_id, ENV_ID),
         ("env_kwargs", info.env_kwargs, env_kwargs),
         ("exploration", info.exploration, cfg.exploration_settings()),
         ("demonstrator", info.demonstrator, asdict(DemonstratorConfig())),
+        ("mode_names", info.mode_names, modes.get("mode_names")),
+        ("extra_exploration", info.extra_exploration, modes.get("extra_exploration")),
     ]
     mismatches = {
         name: (stored, asked)
@@ -742,6 +807,14 @@ class quiet_dataset_progress:
             datasets.enable_progress_bars()
 
 
+def probe_policy(info: RecordingInfo) -> ExplorationPolicy | None:
+    """The probe of a three-mode recording (`RecordingConfig.probe`), or None for two modes."""
+    if not info.extra_exploration:
+        return None
+    (spec,) = info.extra_exploration  # beac-record's demonstrator has one extra exploration policy
+    return ExplorationPolicy(exploration_config(spec))
+
+
 def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> RecordingSummary:
     """Record until the dataset at ``cfg.root`` holds ``cfg.num_episodes`` demonstrations.
 
@@ -754,7 +827,9 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
     dataset, info, derived = open_recording(cfg, env_kwargs)
     start_episodes, start_frames = dataset.meta.total_episodes, dataset.meta.total_frames
     env = gym.make(ENV_ID, **env_kwargs)
-    demonstrator = ScriptedDemonstrator(env, ExplorationPolicy(SweepExplorationConfig(**info.exploration)))
+    demonstrator = ScriptedDemonstrator(
+        env, ExplorationPolicy(SweepExplorationConfig(**info.exploration)), probe=probe_policy(info)
+    )
 
     stop = _StopRequest()
     episode_columns = {}  # the episode's env seed, in datasets that keep it in every frame
@@ -795,6 +870,7 @@ def record_demonstrations(cfg: RecordingConfig, progress: bool = True) -> Record
                                 "seed": seed,
                                 "frames": result["frames"],
                                 "switch_step": result["switch_step"],
+                                **({"probe_step": result["probe_step"]} if "probe_step" in result else {}),
                             }
                         )
                         bar.update(1)

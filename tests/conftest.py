@@ -10,6 +10,7 @@ import gym_invisible_push  # noqa: E402,F401  (registers the env)
 from lerobot_beac.recording import RecordingConfig, record_demonstrations  # noqa: E402
 
 REPO_ID = "local/invisible_push_test"
+PROBE_REPO_ID = "local/invisible_push_probe_test"
 
 
 def tree_digest(root) -> str:
@@ -34,6 +35,17 @@ def recorded_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("datasets") / "demos"
     summary = record_demonstrations(
         RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=6), progress=False
+    )
+    return root, summary
+
+
+@pytest.fixture(scope="session")
+def probe_dataset(tmp_path_factory):
+    """Three demonstrations of the three-mode demonstrator (sweep, probe, push), recorded once for
+    the whole session (read-only for tests)."""
+    root = tmp_path_factory.mktemp("datasets") / "probe"
+    summary = record_demonstrations(
+        RecordingConfig(repo_id=PROBE_REPO_ID, root=root, num_episodes=3, probe={}), progress=False
     )
     return root, summary
 

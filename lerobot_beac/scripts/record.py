@@ -7,6 +7,8 @@ Examples:
     beac-record ... --layout='{"object_range": 0.15, "home_xy": [0.975, 0.6166666666666667]}' \
         --exploration='{"num_lanes": 5, "sweep_length": 0.44}' --max-episode-steps=400
                                             # the wide-region variant, gym_invisible_push.WIDE_REGION
+    beac-record ... --probe                 # three modes: sweep (c=0), then a local probe (c=2), then the push (c=1)
+    beac-record ... --probe='{"reach": 0.05}'   # the same with other probe parameters
 """
 
 from __future__ import annotations
@@ -67,6 +69,20 @@ def add_task_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_probe_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--probe",
+        type=_json_object,
+        nargs="?",
+        const={},
+        default=None,
+        metavar="JSON",
+        help="record three modes: the sweep (c=0) until the first touch, a local probing pattern (c=2) once, "
+        "then the push (c=1); optionally with overrides of the probe (ProbeExplorationConfig fields), e.g. "
+        "'{\"reach\": 0.05}' (default: the paper's two modes)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="beac-record",
@@ -98,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--private", action="store_true", help="with --push-to-hub: create a private repository"
     )
     add_task_arguments(parser)
+    add_probe_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -116,6 +133,7 @@ def recording_config(args: argparse.Namespace) -> RecordingConfig:
         layout=args.layout,
         exploration=args.exploration,
         max_episode_steps=args.max_episode_steps,
+        probe=getattr(args, "probe", None),
     )
 
 
