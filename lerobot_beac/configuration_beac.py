@@ -25,8 +25,8 @@ from lerobot.optim.optimizers import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_beac.belief_encoders import BELIEF_ENCODERS
-from lerobot_beac.dataset import MODE_KEY
-from lerobot_beac.exploration import SweepExplorationConfig
+from lerobot_beac.dataset import BINARY_MODE_NAMES, FIRST_EXTRA_MODE, MODE_KEY
+from lerobot_beac.exploration import SweepExplorationConfig, exploration_spec
 
 logger = logging.getLogger(__name__)
 
@@ -61,7 +61,8 @@ class BEACConfig(PreTrainedConfig):
         k: horizon of the future and past decoders, G_eta(b_t, a_{t:t+k-1}) -> o_{t+k} and
             G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}. Episodes of k frames or fewer train the heads
             only (they have no target for the decoders).
-        alpha: weight of the mode loss L_mode (binary cross-entropy).
+        alpha: weight of the mode loss L_mode (binary cross-entropy; cross-entropy over the M
+            modes when there are more than two).
         beta: weight of the future regulariser L_future; 0 removes the future decoder.
         gamma: weight of the past regulariser L_past; 0 removes the past decoder.
 
@@ -77,7 +78,8 @@ class BEACConfig(PreTrainedConfig):
             2 layers, decoders: 1 layer).
 
     Inference:
-        mode_threshold: c_t = 1 when pi_lambda(c_t = 1 | b_t) >= mode_threshold.
+        mode_threshold: c_t = 1 when pi_lambda(c_t = 1 | b_t) >= mode_threshold (two modes; with
+            more, c_t is the most probable mode).
         exploration: parameters of the sweep exploration policy
             (`lerobot_beac.exploration.SweepExplorationConfig`); must be those the data was
             recorded with (beac-record keeps them in `meta/beac_recording.json`).
@@ -92,9 +94,23 @@ class BEACConfig(PreTrainedConfig):
             do not grow with the episode length. The decoders' targets t + k and t - k must lie
             inside the window, so L must exceed k when they are used.
 
+    More than two modes (issue 9; the default is the paper's two):
+        extra_exploration: the exploration policies of the modes c_t = 2, 3, ..., each a spec
+            ``{"type": "probe", <parameters>}`` (`lerobot_beac.exploration.exploration_config`).
+            Empty (the default): M = 2, c_t = 0 the ``exploration`` sweep, c_t = 1 the task
+            head, pi_lambda a sigmoid trained with the binary cross-entropy, as in the paper.
+            Otherwise M = 2 + len(extra_exploration): pi_lambda is a softmax over the M modes,
+            L_mode their cross-entropy, and at test time c_t = argmax pi_lambda(c | b_t) picks the
+            sweep (0), the task head (1) or exploration policy c_t - 2 of this list, each keeping
+            its own phase, which advances only while it is in control. Must be what the data was
+            recorded with (beac-record --probe keeps it with the dataset).
+        mode_names: what each value of c_t means, e.g. ``["sweep", "task", "probe"]``; None (the
+            default) fills in ``["exploration", "task"]`` for two modes, the recording's names
+            (sweep, task, then each extra policy's type) for more. Checked against the dataset's.
+
     Data:
-        mode_key: the dataset feature holding the mode label c_t (float 0/1, shape (1,)). It is a
-            training target, never a network input.
+        mode_key: the dataset feature holding the mode label c_t (float 0/1, or 0, ..., M - 1 with
+            more modes; shape (1,)). It is a training target, never a network input.
 
     Optimisation (Adam): optimizer_lr, optimizer_weight_decay, optimizer_grad_clip_norm.
     """
@@ -121,6 +137,9 @@ class BEACConfig(PreTrainedConfig):
     exploration_table: list[list[float]] | None = None
     # Training windows: None = whole episodes.
     train_window: int | None = None
+    # More than two modes: c_t = 2, 3, ... run these exploration policies (empty: the paper's two modes).
+    extra_exploration: list[dict] = field(default_factory=list)
+    mode_names: list[str] | None = None
     # Data.
     mode_key: str = MODE_KEY
 
@@ -171,6 +190,7 @@ class BEACConfig(PreTrainedConfig):
             len(self.exploration_table) == 0 or len({len(a) for a in self.exploration_table}) != 1
         ):
             raise invalid("exploration_table must be a non-empty list of actions of one size.")
+        self._check_modes()
         if self.train_window is not None:
             if self.train_window < 1:
                 raise invalid(f"train_window must be None (whole episodes) or >= 1, got {self.train_window}.")
@@ -179,6 +199,36 @@ class BEACConfig(PreTrainedConfig):
                     f"train_window ({self.train_window}) must be longer than k ({self.k}): the future and "
                     "past decoders' targets must lie inside the window."
                 )
+
+    def _check_modes(self) -> None:
+        """Spell out the extra exploration policies and the mode names (for more than two modes)."""
+        try:
+            self.extra_exploration = [exploration_spec(spec) for spec in self.extra_exploration]
+        except ValueError as err:
+            raise invalid(f"extra_exploration: {err}") from err
+        if self.mode_names is None:
+            self.mode_names = (
+                list(BINARY_MODE_NAMES)
+                if self.num_modes == 2
+                else ["sweep" if self.exploration_table is None else "table", "task"]
+                + [spec["type"] for spec in self.extra_exploration]
+            )
+        self.mode_names = list(self.mode_names)
+        if len(self.mode_names) != self.num_modes or len(set(self.mode_names)) != self.num_modes:
+            raise invalid(
+                f"mode_names must name each of the {self.num_modes} modes once (c_t = 0, 1"
+                f"{', 2, ...' if self.num_modes > 2 else ''}), got {self.mode_names}."
+            )
+        if self.num_modes > 2 and not self.use_mode_switching:
+            raise invalid(
+                "extra_exploration needs mode switching: the BC variants (use_mode_switching=false) imitate "
+                "every step and run no exploration policy. Drop --policy.extra_exploration."
+            )
+
+    @property
+    def num_modes(self) -> int:
+        """M: the sweep (c_t = 0), the task head (c_t = 1) and the extra exploration policies."""
+        return FIRST_EXTRA_MODE + len(self.extra_exploration)
 
     @property
     def uses_future(self) -> bool:

@@ -6,8 +6,13 @@ and the four losses. `BEACPolicy` owns the LeRobot contract: `forward` for train
 episodes, and a stateful `select_action` that runs the exploration policy whenever the
 predicted mode is 0.
 
-Shapes: B batch, T time steps, D observation size, A action size, H belief size. Observations
-and actions are in the preprocessor's normalised space throughout.
+More than two modes (``config.extra_exploration``, issue 9): c_t in {0, ..., M - 1}, 0 the
+sweep, 1 the task head, m >= 2 the extra exploration policy m - 2; pi_lambda is then a softmax
+over the M modes and L_mode their cross-entropy. With M = 2 (the default) everything is the
+paper's, computed exactly as before.
+
+Shapes: B batch, T time steps, D observation size, A action size, H belief size, M modes.
+Observations and actions are in the preprocessor's normalised space throughout.
 
 No ``from __future__ import annotations`` here: LeRobot introspects ``BEACPolicy.__init__``'s
 ``config`` annotation (``issubclass(cfg_cls, annotation)``), which must be the class itself.
@@ -22,6 +27,7 @@ from torch import Tensor, nn
 
 from lerobot_beac.belief_encoders import make_belief_encoder
 from lerobot_beac.configuration_beac import BEACConfig
+from lerobot_beac.dataset import EXPLORATION, FIRST_EXTRA_MODE, TASK
 from lerobot_beac.exploration import ExplorationPolicy
 
 # Where the preprocessor's window step marks the frames past an episode's end: (B, T), True = padding.
@@ -75,8 +81,11 @@ class BEAC(nn.Module):
         else:  # BC, BC w/ switch: the heads read o_t itself.
             self.belief_encoder = None
             belief_dim = obs_dim
-        # pi_lambda(c_t | b_t): one hidden layer, sigmoid output (as a logit here).
-        self.mode_head = mlp(belief_dim, h, 1, 1) if config.use_mode_switching else None
+        # pi_lambda(c_t | b_t): one hidden layer, sigmoid output (as a logit here); with M > 2
+        # modes, M logits of a softmax.
+        self.num_modes = config.num_modes
+        mode_outputs = 1 if self.num_modes == 2 else self.num_modes
+        self.mode_head = mlp(belief_dim, h, 1, mode_outputs) if config.use_mode_switching else None
         # pi_theta(a_t | b_t): two hidden layers.
         self.action_head = mlp(belief_dim, h, 2, action_dim)
         # G_eta(b_t, a_{t:t+k-1}) -> o_{t+k} and G_nu(b_t, a_{t-k:t-1}) -> o_{t-k}: one hidden layer.
@@ -95,15 +104,29 @@ class BEAC(nn.Module):
         return self.encode(obs, shift(action, 1))[0]
 
     def mode_logit(self, belief: Tensor) -> Tensor:
-        """logit of pi_lambda(c_t = 1 | b_t), (B, T)."""
-        return self.mode_head(belief).squeeze(-1)
+        """Two modes: logit of pi_lambda(c_t = 1 | b_t), (B, T). M > 2 modes: the M logits of
+        the softmax pi_lambda(c_t = m | b_t), (B, T, M)."""
+        logits = self.mode_head(belief)
+        return logits.squeeze(-1) if self.num_modes == 2 else logits
+
+    def mode_prob(self, belief: Tensor) -> Tensor:
+        """pi_lambda(c_t = 1 | b_t), (B, T), with two modes; pi_lambda(c_t = m | b_t), (B, T, M), with more."""
+        logits = self.mode_logit(belief)
+        return torch.sigmoid(logits) if self.num_modes == 2 else torch.softmax(logits, dim=-1)
+
+    def choose_mode(self, mode_prob: Tensor) -> Tensor:
+        """c_t from `mode_prob`, (B, T) or (B,) long: 1 where pi_lambda(c_t = 1 | b_t) >= the
+        threshold (two modes); the most probable mode (M > 2)."""
+        if self.num_modes == 2:
+            return (mode_prob >= self.config.mode_threshold).long()
+        return mode_prob.argmax(dim=-1)
 
     @torch.no_grad()
     def teacher_forced(self, obs: Tensor, action: Tensor) -> tuple[Tensor | None, Tensor]:
-        """Predictions on recorded episodes, the belief fed the recorded a_{t-1}:
-        pi_lambda(c_t = 1 | b_t) (B, T) (None without mode switching) and pi_theta(b_t) (B, T, A)."""
+        """Predictions on recorded episodes, the belief fed the recorded a_{t-1}: `mode_prob`
+        (None without mode switching) and pi_theta(b_t) (B, T, A)."""
         belief = self.teacher_forced_belief(obs, action)
-        mode_prob = torch.sigmoid(self.mode_logit(belief)) if self.mode_head is not None else None
+        mode_prob = self.mode_prob(belief) if self.mode_head is not None else None
         return mode_prob, self.action_head(belief)
 
     def losses(
@@ -112,7 +135,8 @@ class BEAC(nn.Module):
         """The four losses of Eq. (total loss) on whole episodes, teacher-forced.
 
         Args:
-            obs: (B, T, D) o_t.  action: (B, T, A) a_t.  mode: (B, T) c_t in {0, 1}.
+            obs: (B, T, D) o_t.  action: (B, T, A) a_t.  mode: (B, T) c_t in {0, 1} (in {0, ..., M - 1}
+                with M > 2 modes; 1 is the task-oriented action either way).
             valid: (B, T) float, 1 on real frames, 0 on padding past an episode's end.
             per_episode: each loss per episode, (B,), instead of over the batch (scalars).
         """
@@ -125,15 +149,21 @@ class BEAC(nn.Module):
         out = {}
 
         # L_action: c_t ||a_t - pi_theta(b_t)||^2; the exploration steps are not imitated
-        # (BC variants, without mode switching, imitate every step).
-        action_weight = valid * mode if cfg.use_mode_switching else valid
+        # (BC variants, without mode switching, imitate every step). With M > 2 modes the
+        # weight is [c_t = 1], the task-oriented steps, which is c_t itself when c_t is 0 or 1.
+        action_weight = valid * (mode == TASK) if cfg.use_mode_switching else valid
         action_error = (self.action_head(belief) - action).pow(2).sum(-1)
         out["action"] = mean(action_error, action_weight)
 
-        # L_mode: binary cross-entropy of pi_lambda(b_t) against c_t.
+        # L_mode: binary cross-entropy of pi_lambda(b_t) against c_t; with M > 2 modes the
+        # cross-entropy -log pi_lambda(c_t | b_t) of the softmax.
         if self.mode_head is not None:
-            bce = F.binary_cross_entropy_with_logits(self.mode_logit(belief), mode, reduction="none")
-            out["mode"] = mean(bce, valid)
+            logits = self.mode_logit(belief)
+            if self.num_modes == 2:
+                nll = F.binary_cross_entropy_with_logits(logits, mode, reduction="none")
+            else:
+                nll = F.cross_entropy(logits.transpose(1, 2), mode.long(), reduction="none")  # (B, T)
+            out["mode"] = mean(nll, valid)
 
         # L_future: ||o_{t+k} - G_eta(b_t, a_{t:t+k-1})||^2 where t+k is inside the episode.
         if self.future_decoder is not None:
@@ -176,16 +206,32 @@ class BEACPolicy(PreTrainedPolicy):
             ExplorationPolicy.for_actions(config.action_dim, config.exploration, config.exploration_table)
         )
         # pi^exploration in normalised action units, (cycle, A); NaN until stats are known.
-        self.register_buffer("exploration_actions", torch.full_like(table, float("nan")))
-        if dataset_stats is not None and ACTION in dataset_stats:
-            normalizer = NormalizerProcessorStep(
-                features={ACTION: config.output_features[ACTION]},
-                norm_map=config.normalization_mapping,
-                stats={ACTION: dataset_stats[ACTION]},
-            )
-            normalized = normalizer(create_transition(action=table))[TransitionKey.ACTION]
-            self.exploration_actions.copy_(normalized)
+        self.register_buffer("exploration_actions", self._normalised(table, dataset_stats))
+        # With M > 2 modes, the exploration policies of c_t = 2, ..., M - 1: one table each, padded
+        # to the longest cycle, (M - 2, max cycle, A); their cycle lengths, (M - 2,). Two modes
+        # register nothing, so that a binary checkpoint's state_dict is unchanged.
+        if config.num_modes > 2:
+            tables = [
+                torch.from_numpy(ExplorationPolicy.for_spec(config.action_dim, spec))
+                for spec in config.extra_exploration
+            ]
+            longest = max(len(t) for t in tables)
+            padded = torch.stack([torch.cat([t, t.new_zeros(longest - len(t), t.shape[1])]) for t in tables])
+            self.register_buffer("extra_exploration_actions", self._normalised(padded, dataset_stats))
+            self.register_buffer("extra_exploration_cycles", torch.tensor([len(t) for t in tables]))
         self.reset()
+
+    def _normalised(self, actions: Tensor, dataset_stats: dict | None) -> Tensor:
+        """Exploration ``actions`` (..., A) in env units, in normalised action units; NaN
+        without stats (a policy to be loaded from a checkpoint, whose buffers then fill them)."""
+        if dataset_stats is None or ACTION not in dataset_stats:
+            return torch.full_like(actions, float("nan"))
+        normalizer = NormalizerProcessorStep(
+            features={ACTION: self.config.output_features[ACTION]},
+            norm_map=self.config.normalization_mapping,
+            stats={ACTION: dataset_stats[ACTION]},
+        )
+        return normalizer(create_transition(action=actions))[TransitionKey.ACTION]
 
     def get_optim_params(self) -> dict:
         return self.parameters()
@@ -195,6 +241,7 @@ class BEACPolicy(PreTrainedPolicy):
         self._belief_state = None  # the encoder's state: LSTM (h, c), GRU h, Transformer K/V cache
         self._prev_action = None  # a_{t-1}, (B, A), normalised
         self._phase = None  # exploration phase, (B,) long: advances only where c_t = 0
+        self._extra_phase = None  # M > 2: phase of each extra exploration policy, (B, M - 2) long
         self.last_mode = None  # c_t chosen at the last step, (B,) long (for analysis)
 
     def _check_sizes(self, obs: Tensor, action: Tensor | None = None) -> None:
@@ -244,7 +291,8 @@ class BEACPolicy(PreTrainedPolicy):
 
         Alg. 1, testing phase: b_t = B_phi(o_{<=t}, a_{<t}); c_t = pi_lambda(b_t); a_t from the
         exploration policy if c_t = 0 (its phase advancing only then), from pi_theta if c_t = 1.
-        The executed a_t is fed back as a_{t-1} of the next step.
+        With M > 2 modes, c_t = m >= 2 runs extra exploration policy m - 2, whose own phase
+        advances only on its steps. The executed a_t is fed back as a_{t-1} of the next step.
         """
         obs = batch[OBS_STATE]
         self._check_sizes(obs)
@@ -257,6 +305,10 @@ class BEACPolicy(PreTrainedPolicy):
                 )
             self._prev_action = torch.zeros(B, self.config.action_dim, device=obs.device, dtype=obs.dtype)
             self._phase = torch.zeros(B, dtype=torch.long, device=obs.device)
+            if self.config.num_modes > 2:
+                self._extra_phase = torch.zeros(
+                    B, self.config.num_modes - FIRST_EXTRA_MODE, dtype=torch.long, device=obs.device
+                )
         elif self._prev_action.shape[0] != B:
             raise ValueError(
                 f"The batch has {B} envs but the episode started with {self._prev_action.shape[0]}: "
@@ -268,15 +320,31 @@ class BEACPolicy(PreTrainedPolicy):
         belief = belief[:, 0]
         task_action = self.model.action_head(belief)
         if self.model.mode_head is not None:
-            mode = (torch.sigmoid(self.model.mode_logit(belief)) >= self.config.mode_threshold).long()
+            mode = self.model.choose_mode(self.model.mode_prob(belief))
         else:
             mode = torch.ones(B, dtype=torch.long, device=obs.device)
         explore_action = self.exploration_actions[self._phase % len(self.exploration_actions)].to(obs.dtype)
-        action = torch.where(mode[:, None].bool(), task_action, explore_action)
-        self._phase = ExplorationPolicy.advance(self._phase, mode)
+        if self.config.num_modes == 2:
+            action = torch.where(mode[:, None].bool(), task_action, explore_action)
+        else:
+            action = torch.where((mode == TASK)[:, None], task_action, explore_action)
+            action = torch.where(
+                (mode >= FIRST_EXTRA_MODE)[:, None], self._extra_exploration_action(mode), action
+            )
+            extra_modes = torch.arange(FIRST_EXTRA_MODE, self.config.num_modes, device=obs.device)
+            self._extra_phase = ExplorationPolicy.advance(self._extra_phase, mode[:, None], extra_modes[None])
+        self._phase = ExplorationPolicy.advance(self._phase, mode, EXPLORATION)
         self._prev_action = action
         self.last_mode = mode
         return action
+
+    def _extra_exploration_action(self, mode: Tensor) -> Tensor:
+        """(B, A): where c_t = m >= 2, extra exploration policy m - 2's action at its own phase
+        (elsewhere that of policy 0, unused)."""
+        policy = (mode - FIRST_EXTRA_MODE).clamp(min=0)  # (B,)
+        rows = torch.arange(len(mode), device=mode.device)
+        phase = self._extra_phase[rows, policy] % self.extra_exploration_cycles[policy]
+        return self.extra_exploration_actions[policy, phase].to(self._prev_action.dtype)
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         return self.select_action(batch)[:, None]

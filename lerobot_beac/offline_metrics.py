@@ -2,8 +2,9 @@
 
 Teacher-forced: the belief reads the recorded observations and actions. Reported:
 
-* mode prediction accuracy (%): c_t predicted (pi_lambda >= mode_threshold) against the label,
-  over all frames; only for the methods with mode switching;
+* mode prediction accuracy (%): c_t predicted (pi_lambda >= mode_threshold; with more than two
+  modes the most probable one) against the label, over all frames; only for the methods with
+  mode switching;
 * action prediction loss: mean squared error of pi_theta(b_t) in env units (the
   postprocessor's un-normalised actions, mean over the action components), taken two ways,
   for every method alike: on the task-oriented frames (c_t = 1), where every method is asked
@@ -22,6 +23,7 @@ import torch
 from lerobot.policies.factory import make_pre_post_processors
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from lerobot_beac.dataset import TASK
 from lerobot_beac.modeling_beac import EPISODE_PAD_KEY, BEACPolicy
 from lerobot_beac.processor_beac import EpisodeTable
 
@@ -57,8 +59,12 @@ def offline_metrics(
     policy = BEACPolicy.from_pretrained(policy_path).eval()
     cfg = policy.config
     preprocessor, postprocessor = make_pre_post_processors(cfg, pretrained_path=str(policy_path))
-    # The label selects the task-oriented frames for every method, the BC ones included.
-    table = EpisodeTable.from_dataset(repo_id, str(root), cfg.mode_key, min_length=1, k=cfg.k)
+    # The label selects the task-oriented frames for every method, the BC ones included (which
+    # have no mode head, so any number of modes).
+    num_modes = cfg.num_modes if cfg.use_mode_switching else None
+    table = EpisodeTable.from_dataset(
+        repo_id, str(root), cfg.mode_key, min_length=1, k=cfg.k, num_modes=num_modes
+    )
     correct = counted = 0
     error_task = error_all = 0.0
     task_frames = 0
@@ -79,12 +85,12 @@ def offline_metrics(
         mode_prob, action_pred = policy.model.teacher_forced(batch[OBS_STATE], batch[ACTION])
         action_env = postprocessor(action_pred)  # un-normalised, env units
         squared_error = (action_env - raw_action).pow(2).mean(-1)  # (B, T)
-        task = valid & (mode > 0.5)
+        task = valid & (mode == TASK)
         error_task += squared_error[task].sum().item()
         error_all += squared_error[valid].sum().item()
         task_frames += int(task.sum())
         if mode_prob is not None:
-            correct += ((mode_prob >= cfg.mode_threshold).float() == mode)[valid].sum().item()
+            correct += (policy.model.choose_mode(mode_prob) == mode)[valid].sum().item()
             counted += int(valid.sum())
     frames = int(table.length.sum())
     return OfflineMetrics(

@@ -35,8 +35,8 @@ from lerobot.processor import (
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_beac.configuration_beac import BEACConfig
-from lerobot_beac.dataset import load_episodes, recording_settings
-from lerobot_beac.exploration import SweepExplorationConfig
+from lerobot_beac.dataset import load_episodes, recorded_modes, recording_settings
+from lerobot_beac.exploration import SweepExplorationConfig, exploration_spec
 from lerobot_beac.modeling_beac import EPISODE_PAD_KEY
 
 logger = logging.getLogger(__name__)
@@ -75,21 +75,24 @@ class EpisodeTable:
 
     @classmethod
     def from_dataset(
-        cls, repo_id: str | None, root: str, mode_key: str | None, min_length: int, k: int
+        cls,
+        repo_id: str | None,
+        root: str,
+        mode_key: str | None,
+        min_length: int,
+        k: int,
+        num_modes: int | None = 2,
     ) -> EpisodeTable:
-        """Load and check a dataset: the label ``mode_key`` (None: not needed) must be 0/1, and
-        some episode must have at least ``min_length`` frames (the k-step decoders need t+k or
-        t-k); shorter ones are kept, with a warning, and only the masks see the difference."""
+        """Load and check a dataset: the label ``mode_key`` (None: not needed) must be 0/1, or
+        in 0, ..., ``num_modes`` - 1 (`check_mode_labels`; None: any values, for metrics that only
+        read ``c_t == 1``), and some episode must have at least
+        ``min_length`` frames (the k-step decoders need t+k or t-k); shorter ones are kept, with
+        a warning, and only the masks see the difference."""
         episodes = load_episodes(root, repo_id, OBS_STATE, mode_key)
         if not episodes:
             raise ValueError(f"The dataset at {root} has no episodes.")
-        if mode_key is not None:
-            labels = np.unique(np.concatenate([ep["mode"] for ep in episodes]))
-            if not set(labels.tolist()) <= {0.0, 1.0}:
-                raise ValueError(
-                    f"The mode label '{mode_key}' of {root} must be 0 (exploration policy) or 1 (task-oriented "
-                    f"action); found the values {labels[:10].tolist()}."
-                )
+        if mode_key is not None and num_modes is not None:
+            check_mode_labels(np.concatenate([ep["mode"] for ep in episodes]), num_modes, mode_key, root)
         short = [i for i, ep in enumerate(episodes) if len(ep["state"]) < min_length]
         if len(short) == len(episodes):
             raise ValueError(
@@ -147,6 +150,32 @@ class EpisodeTable:
         }
 
 
+def check_mode_labels(labels: np.ndarray, num_modes: int, mode_key: str, root) -> None:
+    """The mode labels c_t must be integers in [0, M): 0/1 for the paper's two modes.
+
+    Raises:
+        ValueError: naming the values found and what to train with instead.
+    """
+    values = np.unique(labels)
+    if np.isin(values, np.arange(num_modes)).all():
+        return
+    if num_modes == 2:
+        meaning = "0 (exploration policy) or 1 (task-oriented action)"
+    else:
+        meaning = f"an integer in [0, {num_modes}) (0 the sweep, 1 the task-oriented action, 2.. the extra exploration policies)"
+    found = values[:10].tolist()
+    fix = (
+        f"The dataset has more modes than the policy's {num_modes}: train with one --policy.extra_exploration "
+        "entry per mode value from 2 on (beac-record --probe keeps them with the dataset; training checks "
+        "them against its settings), or fold the extra modes into the binary labelling (beac-fold-modes)."
+        if values.min() >= 0 and np.all(values == np.round(values))
+        else "Labels must be whole numbers from 0: relabel the dataset."
+    )
+    raise ValueError(
+        f"The mode label '{mode_key}' of {root} must be {meaning}; found the values {found}. {fix}"
+    )
+
+
 @ProcessorStepRegistry.register(name="beac_episode_windows")
 @dataclass
 class BEACEpisodeWindowStep(ProcessorStep):
@@ -164,6 +193,8 @@ class BEACEpisodeWindowStep(ProcessorStep):
         min_episode_length, k: the k-step decoders need episodes this long (checked on load: shorter ones
             train the heads only, with a warning; a dataset with none this long is refused).
         window: None for whole episodes; L for L-step windows (`BEACConfig.train_window`).
+        num_modes: M, the label's values are 0, ..., M - 1 (`BEACConfig.num_modes`; 2 in
+            processors saved before it existed).
     """
 
     repo_id: str | None = None
@@ -172,6 +203,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
     min_episode_length: int = 1
     k: int = 10
     window: int | None = None
+    num_modes: int = 2
 
     def __post_init__(self):
         self._table: EpisodeTable | None = None
@@ -184,7 +216,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
                     "elsewhere pass dataset_meta to make_beac_pre_post_processors."
                 )
             self._table = EpisodeTable.from_dataset(
-                self.repo_id, self.root, self.mode_key, self.min_episode_length, self.k
+                self.repo_id, self.root, self.mode_key, self.min_episode_length, self.k, self.num_modes
             )
             logger.info(
                 "BEAC: %d episodes of %s in memory for whole-episode training",
@@ -233,6 +265,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
             "min_episode_length": self.min_episode_length,
             "k": self.k,
             "window": self.window,
+            "num_modes": self.num_modes,
         }
 
     def transform_features(
@@ -242,11 +275,29 @@ class BEACEpisodeWindowStep(ProcessorStep):
 
 
 def check_exploration_matches(config: BEACConfig, features: dict) -> None:
-    """Refuse to train a switching policy whose sweep differs from the one the data was recorded
-    with (beac-record keeps it with the dataset's features): at test time the policy would explore
-    differently from its demonstrations, and nothing else would notice."""
+    """Refuse to train a switching policy whose exploration policies differ from those the data
+    was recorded with (beac-record keeps them with the dataset's features): at test time the
+    policy would explore differently from its demonstrations, and nothing else would notice.
+    Checked: the sweep of c_t = 0, the number of modes, the exploration policy of each c_t >= 2
+    and the names of the modes."""
     settings = recording_settings(features)
-    if settings is None or not config.use_mode_switching or config.exploration_table is not None:
+    if settings is None or not config.use_mode_switching:
+        return
+    names, extra = recorded_modes(settings)
+    extra = [exploration_spec(spec) for spec in extra]
+    if config.extra_exploration != extra:
+        raise ValueError(
+            f"The dataset was recorded with {len(names)} modes {names} (the exploration policies of the modes "
+            f"from 2 on: {extra}), but the policy has {config.num_modes} {config.mode_names} (extra exploration "
+            f"{config.extra_exploration}). Train with --policy.extra_exploration='{json.dumps(extra)}'"
+            + (f" --policy.mode_names='{json.dumps(names)}'." if len(names) > 2 else ".")
+        )
+    if config.mode_names != names:
+        raise ValueError(
+            f"The dataset names its modes {names} but the policy {config.mode_names}. Train with "
+            f"--policy.mode_names='{json.dumps(names)}'."
+        )
+    if config.exploration_table is not None:
         return
     recorded = SweepExplorationConfig.from_dict(settings["exploration"]).to_dict()
     if SweepExplorationConfig.from_dict(config.exploration).to_dict() != recorded:
@@ -282,6 +333,7 @@ def make_beac_pre_post_processors(
         min_episode_length=config.min_episode_length,
         k=config.k,
         window=config.train_window,
+        num_modes=config.num_modes,
     )
     return make_policy_processor_pipelines(
         input_steps=[
