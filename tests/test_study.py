@@ -60,6 +60,36 @@ def test_runs_are_methods_by_seeds_by_variants_with_overrides():
     assert b.eval_noise == 1.0  # evaluated with the sensor it was trained on, unless told otherwise
 
 
+def test_the_modes_study_records_once_folds_and_gives_each_policy_its_modes(tmp_path):
+    from lerobot_beac.study import runner
+
+    study = StudySpec.load(Path(__file__).parents[1] / "configs" / "studies" / "modes.json")
+    runs = {run.variant: run for run in study.runs() if run.seed == 1}
+    three, as_task, as_sweep = (
+        runs["three_modes"],
+        runs["binary_probe_as_task"],
+        runs["binary_probe_as_sweep"],
+    )
+    assert three.setting("extra_exploration") == [{"type": "probe"}]  # the policy explores as the data did
+    assert as_task.setting("extra_exploration") is None and as_sweep.setting("extra_exploration") is None
+    # One recording of the demonstrations; the binary datasets are folded from it (held-out ones alike).
+    assert as_task.dataset.source == three.dataset and as_task.heldout.source == three.heldout
+    assert len({three.dataset.key, as_task.dataset.key, as_sweep.dataset.key}) == 3
+    paths = runner.StudyPaths(out=tmp_path / "out", work=tmp_path / "work")
+    record, fold = runner.dataset_commands(as_task.dataset, paths)
+    assert (
+        record == runner.record_command(three.dataset, paths.dataset(three.dataset))
+        and "--probe={}" in record
+    )
+    assert fold[1:3] == ["-m", "lerobot_beac.scripts.fold_modes"] and "--fold=probe=task" in fold
+    assert f"--root={paths.dataset(as_task.dataset)}" in fold
+    assert f"--src-root={paths.dataset(three.dataset)}" in fold
+    # Datasets without the new settings keep their hashes (and so their finished runs).
+    assert spec(methods=["ours"], seeds=[1]).runs()[0].dataset.key == "demos100_seed0_noise0"
+    with pytest.raises(StudySpecError, match="'fold' needs"):
+        spec(methods=["ours"], seeds=[1], dataset={"fold": {"probe": "task"}})
+
+
 def test_a_task_variant_reaches_the_recordings_the_policy_and_the_evaluation(tmp_path):
     from gym_invisible_push import WIDE_REGION
     from lerobot_beac.study import runner

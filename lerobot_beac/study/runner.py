@@ -136,6 +136,21 @@ def record_command(spec: DatasetSpec, root: Path) -> list[str]:
     return [str(BIN / "beac-record"), f"--repo-id=local/{spec.key}", f"--root={root}", *spec.record_args(), "--no-progress"]  # fmt: skip
 
 
+def fold_command(spec: DatasetSpec, root: Path, source_root: Path) -> list[str]:
+    """beac-fold-modes, run as a module of the interpreter running the study (so that it needs no
+    console script of its own in an environment installed before it existed)."""
+    return [sys.executable, "-m", "lerobot_beac.scripts.fold_modes", f"--src-root={source_root}", f"--src-repo-id=local/{spec.source.key}", f"--root={root}", f"--repo-id=local/{spec.key}", *spec.fold_args()]  # fmt: skip
+
+
+def dataset_commands(spec: DatasetSpec, paths: StudyPaths) -> list[list[str]]:
+    """The commands that make ``spec``'s dataset: beac-record, or (a folded dataset) those of its
+    source and beac-fold-modes."""
+    root = paths.dataset(spec)
+    if spec.source is None:
+        return [record_command(spec, root)]
+    return [*dataset_commands(spec.source, paths), fold_command(spec, root, paths.dataset(spec.source))]
+
+
 def train_command(run: RunSpec, data: Path, run_dir: Path) -> list[str]:
     return [
         str(BIN / "lerobot-train"),
@@ -189,19 +204,25 @@ def metrics_command(run: RunSpec, heldout: Path, run_dir: Path) -> list[str]:
 
 # ---------------------------------------------------------------------------- datasets
 def record_dataset(spec: DatasetSpec, paths: StudyPaths, threads: int) -> Path:
-    """Record ``spec`` once; an unfinished recording (no ``.done`` mark) is redone from scratch."""
+    """Record ``spec`` once; an unfinished recording (no ``.done`` mark) is redone from scratch.
+    A folded dataset is made from its source (recorded first, once) by beac-fold-modes."""
     root = paths.dataset(spec)
     done = root.with_name(root.name + ".done")
     if done.is_file():
         return root
+    if spec.source is not None:
+        source_root = record_dataset(spec.source, paths, threads)
+        command, tool = fold_command(spec, root, source_root), "beac-fold-modes"
+    else:
+        command, tool = record_command(spec, root), "beac-record"
     if root.exists():
-        logger.info("Re-recording the unfinished dataset %s", root)
+        logger.info("Re-making the unfinished dataset %s", root)
         shutil.rmtree(root)
     log = root.with_name(root.name + ".log")
-    returncode, _ = run_logged(record_command(spec, root), log, threads)
+    returncode, _ = run_logged(command, log, threads)
     if returncode != 0:
-        raise StudyError(f"beac-record failed (exit code {returncode}) for {spec}; see {log}")
-    done.write_text(shlex.join(record_command(spec, root)) + "\n")
+        raise StudyError(f"{tool} failed (exit code {returncode}) for {spec}; see {log}")
+    done.write_text(shlex.join(command) + "\n")
     return root
 
 
@@ -243,8 +264,8 @@ def execute_run(run: RunSpec, paths: StudyPaths, threads: int, async_envs: bool 
     run_dir.mkdir(parents=True)
     data, heldout = paths.dataset(run.dataset), paths.dataset(run.heldout)
     commands = {
-        "record": shlex.join(record_command(run.dataset, data)),
-        "record_heldout": shlex.join(record_command(run.heldout, heldout)),
+        "record": " && ".join(map(shlex.join, dataset_commands(run.dataset, paths))),
+        "record_heldout": " && ".join(map(shlex.join, dataset_commands(run.heldout, paths))),
     }
     seconds = {}
     for step, cmd in [
@@ -445,7 +466,8 @@ def _run_study(spec: StudySpec, paths: StudyPaths, launch: Launch, progress: boo
         disable=not progress,
     )
     try:
-        distinct = [runs[0] for runs in sharing.values()]
+        # Seed by seed across variants: a study stopped early has every variant at the same seeds.
+        distinct = sorted((runs[0] for runs in sharing.values()), key=lambda run: spec.seeds.index(run.seed))
         for run, outcome in _launch(distinct, paths, launch):
             for same in sharing[run.run_hash]:
                 if isinstance(outcome, dict):

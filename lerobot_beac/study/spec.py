@@ -52,6 +52,11 @@ class DatasetSpec:
     ``--layout``, ``--exploration``, ``--max-episode-steps``; e.g. ``gym_invisible_push.WIDE_REGION``);
     None keeps the default task. The held-out demonstrations, the policy's exploration and the
     evaluation env follow them.
+
+    ``probe`` records three modes (beac-record ``--probe``, its `ProbeExplorationConfig`
+    overrides; ``{}`` for the default probe), and the policy gets the probe as the exploration
+    policy of c_t = 2. ``fold`` (with ``probe``) writes the dataset from the three-mode one with
+    beac-fold-modes, e.g. ``{"probe": "task"}``: the same demonstrations, labelled with two modes.
     """
 
     num_demos: int = 100
@@ -60,6 +65,14 @@ class DatasetSpec:
     layout: dict | None = None
     exploration: dict | None = None
     max_episode_steps: int | None = None
+    probe: dict | None = None
+    fold: dict | None = None
+
+    def __post_init__(self):
+        if self.fold is not None and self.probe is None:
+            raise StudySpecError(
+                f"'fold' needs a dataset with more than two modes: set 'probe' too ({self})."
+            )
 
     def __hash__(self) -> int:  # dict fields: hash the JSON form
         return hash(json.dumps(asdict(self), sort_keys=True))
@@ -68,7 +81,7 @@ class DatasetSpec:
     def variant_settings(self) -> dict:
         return {
             name: getattr(self, name)
-            for name in ("layout", "exploration", "max_episode_steps")
+            for name in ("layout", "exploration", "max_episode_steps", "probe", "fold")
             if getattr(self, name) is not None
         }
 
@@ -93,7 +106,24 @@ class DatasetSpec:
             args.append(f"--exploration={json.dumps(self.exploration)}")
         if self.max_episode_steps is not None:
             args.append(f"--max-episode-steps={self.max_episode_steps}")
+        if self.probe is not None:
+            args.append(f"--probe={json.dumps(self.probe)}")
         return args
+
+    @property
+    def source(self) -> DatasetSpec | None:
+        """The recording a folded dataset is made from (None: this one is recorded itself)."""
+        return replace(self, fold=None) if self.fold is not None else None
+
+    def fold_args(self) -> list[str]:
+        return [f"--fold={name}={into}" for name, into in sorted(self.fold.items())]
+
+    @property
+    def extra_exploration(self) -> list[dict]:
+        """The exploration policies of the modes c_t >= 2 the dataset is labelled with."""
+        if self.probe is None or "probe" in (self.fold or {}):
+            return []
+        return [{"type": "probe", **self.probe}]
 
     def heldout(self, num_demos: int, seed: int) -> DatasetSpec:
         """Held-out demonstrations of the same task and sensor."""
@@ -255,8 +285,10 @@ class StudySpec:
             dataset = _dataset(variant.get("dataset", {}), self.dataset, f"{vwhere}: dataset")
             heldout = dataset.heldout(self.heldout.num_demos, self.heldout.seed)
             evaluation = _eval(variant.get("eval", {}), self.eval, f"{vwhere}: eval")
-            # The policy runs the exploration the data was recorded with.
+            # The policy runs the exploration policies the data was recorded with.
             from_data = {"exploration": dataset.exploration} if dataset.exploration is not None else {}
+            if dataset.extra_exploration:
+                from_data["extra_exploration"] = dataset.extra_exploration
             policy = {**from_data, **self.policy, **train.get("policy", {})}
             for method in variant.get("methods", self.methods):
                 method_config = load_method(method, vwhere)
