@@ -101,11 +101,19 @@ class EpisodeTable:
 
     @classmethod
     def from_dataset(
-        cls, repo_id: str | None, root: str, mode_key: str | None, min_length: int, k: int
+        cls,
+        repo_id: str | None,
+        root: str,
+        mode_key: str | None,
+        min_length: int,
+        k: int,
+        num_modes: int | None = 2,
     ) -> EpisodeTable:
         """Open and check a local dataset: the label ``mode_key`` (None: not needed) must be 0/1,
-        and some episode must have at least ``min_length`` frames (the k-step decoders need t+k
-        or t-k); shorter ones are kept, with a warning, and only the masks see the difference."""
+        or in 0, ..., ``num_modes`` - 1 (`check_mode_labels`; None: any values, for metrics that
+        only read ``c_t == 1``), and some episode must have at least ``min_length`` frames (the
+        k-step decoders need t+k or t-k); shorter ones are kept, with a warning, and only the
+        masks see the difference."""
         if not any(Path(root, "data").glob("*/*.parquet")):
             raise FileNotFoundError(
                 f"BEAC reads its training windows from the dataset's files on disk, and {root} has none "
@@ -142,13 +150,8 @@ class EpisodeTable:
             raise ValueError(
                 f"The episodes of {root} point past its frames; its meta/episodes do not match its data."
             )
-        if mode_key is not None:
-            labels = columns["mode"].unique()
-            if not set(labels.tolist()) <= {0.0, 1.0}:
-                raise ValueError(
-                    f"The mode label '{mode_key}' of {root} must be 0 (exploration policy) or 1 (task-oriented "
-                    f"action); found the values {labels[:10].tolist()}."
-                )
+        if mode_key is not None and num_modes is not None:
+            check_mode_labels(columns["mode"].unique(), num_modes, mode_key, root)
         short = np.flatnonzero(length < min_length).tolist()
         if len(short) == len(length):
             raise ValueError(
@@ -233,3 +236,29 @@ class EpisodeTable:
         """Whole episodes (all of them by default), padded to the longest: as `windows`."""
         chosen = np.arange(len(self)) if episodes is None else np.asarray(list(episodes), dtype=np.int64)
         return self.windows(torch.from_numpy(self.first_index[chosen]))
+
+
+def check_mode_labels(labels: np.ndarray, num_modes: int, mode_key: str, root) -> None:
+    """The mode labels c_t must be integers in [0, M): 0/1 for the paper's two modes.
+
+    Raises:
+        ValueError: naming the values found and what to train with instead.
+    """
+    values = np.unique(labels)
+    if np.isin(values, np.arange(num_modes)).all():
+        return
+    if num_modes == 2:
+        meaning = "0 (exploration policy) or 1 (task-oriented action)"
+    else:
+        meaning = f"an integer in [0, {num_modes}) (0 the sweep, 1 the task-oriented action, 2.. the extra exploration policies)"
+    found = values[:10].tolist()
+    fix = (
+        f"The dataset has more modes than the policy's {num_modes}: train with one --policy.extra_exploration "
+        "entry per mode value from 2 on (beac-record --probe keeps them with the dataset; training checks "
+        "them against its settings), or fold the extra modes into the binary labelling (beac-fold-modes)."
+        if values.min() >= 0 and np.all(values == np.round(values))
+        else "Labels must be whole numbers from 0: relabel the dataset."
+    )
+    raise ValueError(
+        f"The mode label '{mode_key}' of {root} must be {meaning}; found the values {found}. {fix}"
+    )

@@ -39,9 +39,9 @@ from lerobot.processor import (
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_beac.configuration_beac import BEACConfig
-from lerobot_beac.dataset import recording_settings
+from lerobot_beac.dataset import recorded_modes, recording_settings
 from lerobot_beac.episode_table import EpisodeTable
-from lerobot_beac.exploration import SweepExplorationConfig
+from lerobot_beac.exploration import SweepExplorationConfig, exploration_spec
 from lerobot_beac.modeling_beac import EPISODE_PAD_KEY
 
 logger = logging.getLogger(__name__)
@@ -65,6 +65,8 @@ class BEACEpisodeWindowStep(ProcessorStep):
             train the heads only, with a warning; a dataset with none this long is refused).
         window: None for whole episodes; L for L-step windows (`BEACConfig.train_window`).
         burn_in: steps before each window that warm the belief's state (`BEACConfig.burn_in`).
+        num_modes: M, the label's values are 0, ..., M - 1 (`BEACConfig.num_modes`; 2 in
+            processors saved before it existed).
     """
 
     repo_id: str | None = None
@@ -74,6 +76,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
     k: int = 10
     window: int | None = None
     burn_in: int = 0
+    num_modes: int = 2
 
     def __post_init__(self):
         self._table: EpisodeTable | None = None
@@ -86,7 +89,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
                     "elsewhere pass dataset_meta to make_beac_pre_post_processors."
                 )
             self._table = EpisodeTable.from_dataset(
-                self.repo_id, self.root, self.mode_key, self.min_episode_length, self.k
+                self.repo_id, self.root, self.mode_key, self.min_episode_length, self.k, self.num_modes
             )
             logger.info(
                 "BEAC: %d episodes of %s memory-mapped for %s",
@@ -137,6 +140,7 @@ class BEACEpisodeWindowStep(ProcessorStep):
             "k": self.k,
             "window": self.window,
             "burn_in": self.burn_in,
+            "num_modes": self.num_modes,
         }
 
     def transform_features(
@@ -146,14 +150,30 @@ class BEACEpisodeWindowStep(ProcessorStep):
 
 
 def check_exploration_matches(config: BEACConfig, features: dict) -> None:
-    """Refuse to train a switching policy whose exploration differs from the one the data was
-    recorded with (beac-record and beac-teleop keep it with the dataset's features: the sweep's
-    parameters, or an explicit action table): at test time the policy would explore differently
-    from its demonstrations, and nothing else would notice. A table given for data recorded with
-    the sweep is the user's choice, and not checked."""
+    """Refuse to train a switching policy whose exploration policies differ from those the data
+    was recorded with (beac-record and beac-teleop keep them with the dataset's features): at
+    test time the policy would explore differently from its demonstrations, and nothing else
+    would notice. Checked: the number of modes, the exploration policy of each c_t >= 2 and the
+    names of the modes; then the exploration of c_t = 0, an explicit action table or the sweep's
+    parameters. A table given for data recorded with the sweep is the user's choice, and not
+    checked."""
     settings = recording_settings(features)
     if settings is None or not config.use_mode_switching:
         return
+    names, extra = recorded_modes(settings)
+    extra = [exploration_spec(spec) for spec in extra]
+    if config.extra_exploration != extra:
+        raise ValueError(
+            f"The dataset was recorded with {len(names)} modes {names} (the exploration policies of the modes "
+            f"from 2 on: {extra}), but the policy has {config.num_modes} {config.mode_names} (extra exploration "
+            f"{config.extra_exploration}). Train with --policy.extra_exploration='{json.dumps(extra)}'"
+            + (f" --policy.mode_names='{json.dumps(names)}'." if len(names) > 2 else ".")
+        )
+    if config.mode_names != names:
+        raise ValueError(
+            f"The dataset names its modes {names} but the policy {config.mode_names}. Train with "
+            f"--policy.mode_names='{json.dumps(names)}'."
+        )
     table = settings["exploration"].get("table")
     if table is not None:
         recorded = torch.tensor(table, dtype=torch.float32)
@@ -208,6 +228,7 @@ def make_beac_pre_post_processors(
         k=config.k,
         window=config.train_window,
         burn_in=config.burn_in,
+        num_modes=config.num_modes,
     )
     return make_policy_processor_pipelines(
         input_steps=[
