@@ -179,7 +179,9 @@ def test_a_damaged_sidecar_beside_seeded_frames_says_it_can_be_removed(recorded,
 
 def test_recordings_from_before_the_seed_column(tmp_path, monkeypatch):
     """Without the per-frame seeds everything works as before, until a tool drops the sidecar."""
-    monkeypatch.setattr(recording, "recording_features", lambda settings: invisible_push_features())
+    monkeypatch.setattr(
+        recording, "recording_features", lambda settings, spec=None: invisible_push_features()
+    )
     root = tmp_path / "old"
     record_demonstrations(RecordingConfig(repo_id=REPO_ID, root=root, num_episodes=2), progress=False)
     _resume(root, 3)

@@ -146,3 +146,40 @@ def test_the_table_holds_no_copy_of_the_frames(synthetic_dataset):
     owned = sum(chunk.nbytes for col in table.columns.values() for chunk in col.chunks if chunk.flags.owndata)
     assert owned == 0, f"{owned} bytes copied out of {arrow.nbytes}"
     assert ACTION in arrow.column_names
+
+
+@pytest.mark.slow
+def test_lerobot_train_streams_a_local_dataset_on_windows_with_burn_in(synthetic_dataset, tmp_path):
+    """--dataset.streaming=true through lerobot-train: BEAC's table reads the local files while
+    LeRobot streams the sampled frames (with --num_workers >= 1; 0 gives LeRobot's stream no shard)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = synthetic_dataset(lengths=(60, 50, 70))
+    done = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "lerobot-train"),
+            "--policy.type=beac",
+            "--policy.push_to_hub=false",
+            "--policy.device=cpu",
+            "--policy.k=5",
+            "--policy.train_window=16",
+            "--policy.burn_in=8",
+            f"--dataset.repo_id={REPO_ID}",
+            f"--dataset.root={root}",
+            "--dataset.streaming=true",
+            "--num_workers=1",
+            "--batch_size=4",
+            "--steps=6",
+            "--log_freq=3",
+            "--save_freq=6",
+            f"--output_dir={tmp_path / 'train'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "16-step training windows" in done.stderr and "step:6" in done.stderr
+    assert (tmp_path / "train" / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").exists()
