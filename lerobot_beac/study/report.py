@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import re
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 
@@ -282,7 +283,8 @@ def plot_axis(rows: list[dict], axis: str, path: Path) -> None:
         ys = [np.mean([r["pc_success"] for r in g]) for g in by_value.values()]
         es = [np.std([r["pc_success"] for r in g]) for g in by_value.values()]
         ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=method_name(method))
-    ax.set_xticks(range(len(values)), [str(v) for v in values])
+    # Long category names (e.g. "binary, probe = exploration") wrap instead of overlapping.
+    ax.set_xticks(range(len(values)), [textwrap.fill(str(v), 16) for v in values])
     ax.set_xlabel(axis)
     ax.set_ylabel("success rate [%]\n(mean ± std over seeds)", fontsize=8)
     ax.set_ylim(0, 105)
