@@ -96,8 +96,8 @@ class EpisodeTable:
         self.columns = columns
         self.first_row = first_row.astype(np.int64)
         self.first_index = first_index.astype(np.int64)
-        self.length = torch.from_numpy(length.astype(np.int64))
         self._length = length.astype(np.int64)
+        self.length = torch.from_numpy(self._length)  # the same memory, as a tensor
 
     @classmethod
     def from_dataset(
