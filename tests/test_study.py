@@ -259,6 +259,41 @@ def test_runs_with_the_same_settings_train_once_and_failures_are_retried(tmp_pat
     assert len(read_rows(paths.results)) == 6
 
 
+def test_a_run_committed_by_a_study_beside_out_is_reused_not_retrained(tmp_path, monkeypatch):
+    """A clean clone has no work folder: a run with the same settings in another study's committed
+    results.jsonl (docs/study/paper for --out docs/study/encoders) is taken from there."""
+    from lerobot_beac.study import runner
+
+    calls = []
+
+    def fake_execute(run, paths, threads, async_envs=False):
+        calls.append(run.run_id)
+        return {"run_id": run.run_id, "run_hash": run.run_hash, "pc_success": 50.0, "method": run.method}
+
+    monkeypatch.setattr(runner, "execute_run", fake_execute)
+    monkeypatch.setattr(runner, "record_dataset", lambda *a, **k: None)
+    monkeypatch.setattr(runner, "check_eval_seeds", lambda *a, **k: None)
+    first = spec(name="first", methods=["ours"], seeds=[1, 2])
+    runner.run_study(
+        first, runner.StudyPaths(tmp_path / "docs" / "first", tmp_path / "work1"), progress=False
+    )
+    second = spec(
+        name="second",
+        methods=["ours"],
+        seeds=[1, 2],
+        variants=[{"name": "same"}, {"name": "k3", "train": {"policy": {"k": 3}}}],
+    )
+    calls.clear()
+    paths = runner.StudyPaths(tmp_path / "docs" / "second", tmp_path / "work2")
+    summary = runner.run_study(second, paths, progress=False)
+
+    assert sorted(calls) == ["k3/ours/seed1", "k3/ours/seed2"]  # only the new settings train
+    assert (summary.already_done, summary.finished) == (2, 2)
+    reused = {r["run_id"]: r for r in read_rows(paths.results)}
+    assert reused["same/ours/seed1"]["computed_for"] == "first/base/ours/seed1"
+    assert reused["same/ours/seed1"]["study"] == "second"
+
+
 @pytest.mark.parametrize("name", ["paper", "normalization", "k_ablation"])
 def test_committed_results_still_match_their_study_files(name):
     """A change to how runs are identified must not orphan the committed results (a rerun of the

@@ -341,16 +341,29 @@ def versions() -> dict:
 
 def collected_result(run: RunSpec, paths: StudyPaths) -> dict | None:
     """A result already saved for these settings: this run's, killed between saving it and
-    appending its row, or the same training done for another study sharing ``work``. It is
-    labelled as this run; ``computed_for`` says which run it was computed for."""
+    appending its row; the same training done for another study sharing ``work``; or a row of
+    another study's committed results next to ``out`` (``docs/study/paper/results.jsonl`` for
+    ``--out docs/study/encoders``), so that a clean clone does not retrain what is committed.
+    It is labelled as this run; ``computed_for`` says which run it was computed for."""
     path = paths.run_dir(run) / "result.json"
-    if not path.is_file():
-        return None
-    row = json.loads(path.read_text())
-    if row.get("run_hash") != run.run_hash:
+    row = json.loads(path.read_text()) if path.is_file() else None
+    if row is None or row.get("run_hash") != run.run_hash:
+        row = _committed_row(run, paths)
+    if row is None:
         return None
     computed_for = row.get("computed_for") or f"{row['study']}/{row['run_id']}"
     return {**row, **_labels(run), "computed_for": computed_for}
+
+
+def _committed_row(run: RunSpec, paths: StudyPaths) -> dict | None:
+    """The first row with this run's hash in the results of the studies beside ``paths.out``."""
+    for results in sorted(paths.out.resolve().parent.glob("*/results.jsonl")):
+        if results.parent == paths.out.resolve():
+            continue
+        for row in read_rows(results):
+            if row.get("run_hash") == run.run_hash and "pc_success" in row:
+                return row
+    return None
 
 
 def _labels(run: RunSpec) -> dict:
@@ -445,6 +458,12 @@ def _run_study(spec: StudySpec, paths: StudyPaths, launch: Launch, progress: boo
             append_row(paths.results, row)
             collected.append(run)
     todo = [run for run in todo if run not in collected]
+    if collected:
+        logger.info(
+            "%d runs reused from results already computed for the same settings (their rows say "
+            "which run in 'computed_for').",
+            len(collected),
+        )
     total = len(todo) + already + len(collected)
 
     needed = {run.dataset for run in todo} | {run.heldout for run in todo}
@@ -559,8 +578,10 @@ def _job_outcome(job):
 
 def describe(spec: StudySpec, paths: StudyPaths) -> str:
     todo, already = pending_runs(spec, paths)
+    reused = sum(collected_result(run, paths) is not None for run in todo)
     datasets = {run.dataset.key for run in spec.runs()} | {run.heldout.key for run in spec.runs()}
     return (
-        f"Study {spec.name!r}: {len(spec.runs())} runs ({already} done, {len(todo)} to run), "
+        f"Study {spec.name!r}: {len(spec.runs())} runs ({already} done, {reused} reused from "
+        f"results already computed, {len(todo) - reused} to run), "
         f"{len(datasets)} datasets; out {paths.out}, work {paths.work}"
     )
