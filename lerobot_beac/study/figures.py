@@ -4,11 +4,12 @@
   green) and of the object (black) from one fixed initial object position, for the scripted
   demonstration and each method (the paper's trajectory figure);
 * ``mode_over_time.png``: the predicted pi_lambda(c_t = 1 | b_t) against the demonstrated c_t on
-  held-out demonstrations (teacher-forced), for the switching methods;
+  held-out demonstrations (teacher-forced), for the switching methods; with more than two
+  modes (``--policy.extra_exploration``) the predicted c_t, the most probable mode;
 * ``tsne.png``: t-SNE of b_t on held-out demonstrations (teacher-forced), coloured by forward
-  exploration, backward exploration (lift, backward sweep, descent) and task-oriented action.
-  For a method without a belief encoder (BC w/ switch) its heads read o_t, so o_t (normalised)
-  is what is embedded.
+  exploration, backward exploration (lift, backward sweep, descent), task-oriented action and,
+  with more than two modes, each further exploration policy (the probe). For a method without
+  a belief encoder (BC w/ switch) its heads read o_t, so o_t (normalised) is what is embedded.
 
 Each method's checkpoint is that of one training seed (``--seed``), found through the run's
 settings hash in the study's work folder. Rollouts here are in-process (analysis only);
@@ -70,14 +71,19 @@ def rollout_policy(path: Path, object_xy, max_steps: int = 200) -> dict:
     return {"ee": np.array(ee), "object": np.array(obj), "success": success}
 
 
-def rollout_demonstrator(object_xy, max_steps: int = 200) -> dict:
+def rollout_demonstrator(object_xy, max_steps: int = 200, probe: dict | None = None) -> dict:
+    """The scripted demonstrator's episode; ``probe``: the study's `DatasetSpec.probe` (the
+    three-mode demonstrator, with these `ProbeExplorationConfig` overrides), None for two modes."""
     import gymnasium as gym
 
     from gym_invisible_push import ENV_ID
     from lerobot_beac.demonstrator import ScriptedDemonstrator
+    from lerobot_beac.exploration import ExplorationPolicy, ProbeExplorationConfig
 
     env = gym.make(ENV_ID, max_episode_steps=max_steps)
-    demonstrator = ScriptedDemonstrator(env)
+    demonstrator = ScriptedDemonstrator(
+        env, probe=None if probe is None else ExplorationPolicy(ProbeExplorationConfig(**probe))
+    )
     obs, info = env.reset(seed=0, options={"object_xy": object_xy})
     ee, obj = [obs["agent_pos"][:2]], [info["object_pos"][:2]]
     while True:
@@ -133,7 +139,9 @@ def heldout_episodes(work: Path, row: dict) -> list[dict]:
 
 
 def teacher_forced(path: Path, episodes: list[dict]) -> list[dict]:
-    """Per episode: ``belief`` (T, H), the heads' input b_t, and ``mode_prob`` (T,) (None without a mode head)."""
+    """Per episode: ``belief`` (T, H), the heads' input b_t; ``mode_prob``, pi_lambda(c_t = 1 | b_t)
+    (T,) with two modes, pi_lambda(c_t = m | b_t) (T, M) with more; ``mode``, the c_t that
+    select_action would pick from it (T,); and ``mode_names`` (both None without a mode head)."""
     import torch
     from lerobot.utils.constants import ACTION, OBS_STATE
 
@@ -145,33 +153,40 @@ def teacher_forced(path: Path, episodes: list[dict]) -> list[dict]:
                 {OBS_STATE: torch.from_numpy(ep["state"])[None], ACTION: torch.from_numpy(ep["action"])[None]}
             )
             belief = policy.model.teacher_forced_belief(batch[OBS_STATE], batch[ACTION])[0]
-            prob = (
-                torch.sigmoid(policy.model.mode_logit(belief)).numpy()
-                if policy.model.mode_head is not None
-                else None
-            )
-            out.append({"belief": belief.numpy(), "mode_prob": prob})
+            prob = mode = names = None
+            if policy.model.mode_head is not None:
+                prob = policy.model.mode_prob(belief)
+                mode = policy.model.choose_mode(prob).numpy()
+                prob, names = prob.numpy(), policy.config.mode_names
+            out.append({"belief": belief.numpy(), "mode_prob": prob, "mode": mode, "mode_names": names})
     return out
 
 
 def exploration_labels(mode: np.ndarray, exploration: dict) -> np.ndarray:
     """0 forward exploration, 1 backward exploration (lift, backward sweep, descent), 2 task-oriented,
-    for the sweep with parameters ``exploration`` (a checkpoint's ``config.exploration``)."""
+    and 1 + m for the further exploration policy of c_t = m >= 2, for demonstrated c_t ``mode``
+    (T,) and the sweep with parameters ``exploration`` (a checkpoint's ``config.exploration``)."""
+    from lerobot_beac.dataset import EXPLORATION
     from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
 
+    mode = np.rint(mode).astype(int)
     names = ExplorationPolicy(SweepExplorationConfig.from_dict(exploration)).segment_names
-    phase = np.concatenate([[0], np.cumsum(mode < 0.5)[:-1]])  # steps the exploration had before t
+    phase = np.concatenate([[0], np.cumsum(mode == EXPLORATION)[:-1]])  # steps the sweep had before t
     labels = np.array([0 if names[p % len(names)] == "forward" else 1 for p in phase])
-    return np.where(mode > 0.5, 2, labels)
+    return np.where(mode == EXPLORATION, labels, 1 + mode)
 
 
 def plot_mode_over_time(
     series: list[tuple[str, list[dict]]], episodes: list[dict], path: Path, n: int = 3
 ) -> None:
+    """Demonstrated c_t (wide, grey) and each method's prediction over it: pi_lambda(c_t = 1 | b_t)
+    with two modes; with M > 2 the predicted c_t on the same 0..M-1 axis, the modes named."""
     plt = _figure()
     n = min(n, len(episodes))
-    fig, axes = plt.subplots(len(series), n, figsize=(3.2 * n, 1.8 * len(series)), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(len(series), n, figsize=(3.2 * n, 1.8 * len(series)), squeeze=False)
     for row, (title, predictions) in enumerate(series):
+        binary = predictions[0]["mode_prob"].ndim == 1
+        names = predictions[0]["mode_names"]
         for col in range(n):
             ax = axes[row][col]
             ax.step(
@@ -182,17 +197,23 @@ def plot_mode_over_time(
                 lw=3.5,  # wide and grey, so that the prediction drawn over it stays visible
                 label="demonstrated c_t",
             )
-            prob = predictions[col]["mode_prob"]  # drawn as steps too: the values are per step t
-            ax.step(
-                range(len(prob)), prob, where="post", color="tab:orange", lw=1.2, label="predicted P(c_t = 1)"
+            # Drawn as steps too: the values are per step t.
+            predicted, label = (
+                (predictions[col]["mode_prob"], "predicted P(c_t = 1)")
+                if binary
+                else (predictions[col]["mode"], "predicted c_t")
             )
-            ax.set_ylim(-0.05, 1.05)
+            ax.step(range(len(predicted)), predicted, where="post", color="tab:orange", lw=1.2, label=label)
+            top = 1 if binary else len(names) - 1
+            ax.set_ylim(-0.05 * top, 1.05 * top)
+            if not binary:
+                ax.set_yticks(range(len(names)), names if col == 0 else [])
             ax.tick_params(labelsize=6)
             if col == 0:
                 ax.set_ylabel(title, fontsize=8)
             if row == 0:
                 ax.set_title(f"held-out demonstration {col}", fontsize=8)
-    axes[0][0].legend(fontsize=6, loc="center left")
+        axes[row][0].legend(fontsize=6, loc="center left")
     for ax in axes[-1]:
         ax.set_xlabel("step t", fontsize=7)
     fig.tight_layout()
@@ -200,18 +221,23 @@ def plot_mode_over_time(
     plt.close(fig)
 
 
-def plot_tsne(series: list[tuple[str, np.ndarray]], labels: np.ndarray, path: Path) -> None:
+def plot_tsne(
+    series: list[tuple[str, np.ndarray]], labels: np.ndarray, path: Path, mode_names: list[str] | None = None
+) -> None:
+    """``labels`` from `exploration_labels`; ``mode_names`` (a checkpoint's ``config.mode_names``)
+    names the further exploration policies, labels 3, 4, ..."""
     from sklearn.manifold import TSNE
 
     plt = _figure()
     fig, axes = plt.subplots(1, len(series), figsize=(4 * len(series), 3.8), squeeze=False)
-    colours = ["tab:blue", "tab:cyan", "tab:orange"]
     names = ["forward exploration", "backward exploration", "task-oriented action"]
+    names += [f"{name} (c_t = {m})" for m, name in enumerate((mode_names or [])[2:], start=2)]
+    colours = ["tab:blue", "tab:cyan", "tab:orange", "tab:purple", "tab:red", "tab:brown"]
     for ax, (title, features) in zip(axes[0], series, strict=True):
         embedded = TSNE(n_components=2, perplexity=30, init="pca", random_state=0).fit_transform(features)
-        for value in range(3):
+        for value, name in enumerate(names):
             pts = embedded[labels == value]
-            ax.scatter(pts[:, 0], pts[:, 1], s=2, color=colours[value], label=names[value])
+            ax.scatter(pts[:, 0], pts[:, 1], s=2, color=colours[value % len(colours)], label=name)
         ax.set_title(title, fontsize=9)
         ax.set_xticks([]), ax.set_yticks([])
     axes[0][0].legend(fontsize=7, markerscale=4)
@@ -235,14 +261,17 @@ def write_figures(out: Path, work: Path, seed: int | None = None, variant: str |
     figures.mkdir(exist_ok=True)
     written = []
 
-    panels = [("Demo", rollout_demonstrator(TRAJECTORY_OBJECT_XY))]
+    first = next(iter(chosen.values()))
+    panels = [
+        ("Demo", rollout_demonstrator(TRAJECTORY_OBJECT_XY, probe=(first.get("task") or {}).get("probe")))
+    ]
     panels += [
         (method_name(m), rollout_policy(checkpoint(work, r), TRAJECTORY_OBJECT_XY)) for m, r in chosen.items()
     ]
     written.append(figures / "trajectories.png")
     plot_trajectories(panels, written[-1])
 
-    episodes = heldout_episodes(work, next(iter(chosen.values())))
+    episodes = heldout_episodes(work, first)
     predictions = {
         m: teacher_forced(checkpoint(work, r), episodes)
         for m, r in chosen.items()
@@ -260,8 +289,8 @@ def write_figures(out: Path, work: Path, seed: int | None = None, variant: str |
     if tsne_series:
         from lerobot_beac.modeling_beac import BEACPolicy
 
-        exploration = BEACPolicy.from_pretrained(checkpoint(work, chosen[TSNE_METHODS[0]])).config.exploration
-        labels = np.concatenate([exploration_labels(ep["mode"], exploration) for ep in episodes])
+        config = BEACPolicy.from_pretrained(checkpoint(work, chosen[TSNE_METHODS[0]])).config
+        labels = np.concatenate([exploration_labels(ep["mode"], config.exploration) for ep in episodes])
         written.append(figures / "tsne.png")
-        plot_tsne(tsne_series, labels, written[-1])
+        plot_tsne(tsne_series, labels, written[-1], mode_names=config.mode_names)
     return written

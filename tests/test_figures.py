@@ -1,0 +1,75 @@
+"""beac-study figures with more than two modes: the predicted c_t, the labels and the plots."""
+
+import numpy as np
+import torch
+from lerobot.policies.factory import make_pre_post_processors
+from test_policy import A, D, make_config, make_stats
+
+from lerobot_beac.exploration import ExplorationPolicy, SweepExplorationConfig
+from lerobot_beac.modeling_beac import BEACPolicy
+from lerobot_beac.study import figures
+
+
+def saved_checkpoint(path, **config):
+    torch.manual_seed(0)
+    cfg = make_config(**config)
+    policy = BEACPolicy(cfg, dataset_stats=make_stats()).eval()
+    for saved in (policy, *make_pre_post_processors(cfg, dataset_stats=make_stats())):
+        saved.save_pretrained(path)
+    return policy
+
+
+def episodes(modes, lengths=(30, 22)):
+    g = np.random.default_rng(0)
+    return [
+        {
+            "state": g.normal(size=(T, D)).astype(np.float32),
+            "action": g.normal(size=(T, A)).astype(np.float32) * 0.01,
+            "mode": g.integers(0, modes, T).astype(np.float32),
+        }
+        for T in lengths
+    ]
+
+
+def test_teacher_forced_gives_the_most_probable_of_m_modes_and_p_task_with_two(tmp_path):
+    three = saved_checkpoint(tmp_path / "three", extra_exploration=[{"type": "probe"}])
+    saved_checkpoint(tmp_path / "two")
+    eps = episodes(3)
+
+    predicted = figures.teacher_forced(tmp_path / "three", eps)
+    for ep, p in zip(eps, predicted, strict=True):
+        assert p["mode_prob"].shape == (len(ep["state"]), 3)
+        np.testing.assert_allclose(p["mode_prob"].sum(-1), 1, atol=1e-6)
+        np.testing.assert_array_equal(p["mode"], p["mode_prob"].argmax(-1))
+        assert p["mode_names"] == three.config.mode_names == ["sweep", "task", "probe"]
+
+    binary = figures.teacher_forced(tmp_path / "two", eps)
+    assert binary[0]["mode_prob"].shape == (30,) and set(np.unique(binary[0]["mode"])) <= {0, 1}
+
+
+def test_exploration_labels_count_sweep_phase_only_on_sweep_steps_and_name_the_probe():
+    sweep = ExplorationPolicy(SweepExplorationConfig())
+    forward = sum(name == "forward" for name in sweep.segment_names[: sweep.segment_names.index("lift")])
+    # sweep for the whole forward stroke, with a probe (2) and task (1) steps in between
+    mode = np.array([0] * 3 + [2, 2] + [1] + [0] * (forward - 3) + [0])
+    labels = figures.exploration_labels(mode, SweepExplorationConfig().to_dict())
+    assert list(labels[:3]) == [0, 0, 0] and list(labels[3:6]) == [3, 3, 2]
+    assert (labels[6:-1] == 0).all()  # the probe's and the task's steps did not advance the sweep
+    assert labels[-1] == 1  # the first step after the forward stroke
+
+
+def test_mode_and_tsne_figures_draw_three_modes(tmp_path):
+    saved_checkpoint(tmp_path / "three", extra_exploration=[{"type": "probe"}])
+    eps = episodes(3, lengths=(40, 40, 40))
+    predicted = figures.teacher_forced(tmp_path / "three", eps)
+
+    figures.plot_mode_over_time([("Ours, 3 modes", predicted)], eps, tmp_path / "mode.png")
+    labels = np.concatenate(
+        [figures.exploration_labels(ep["mode"], SweepExplorationConfig().to_dict()) for ep in eps]
+    )
+    features = np.concatenate([p["belief"] for p in predicted])
+    figures.plot_tsne(
+        [("Ours", features)], labels, tmp_path / "tsne.png", mode_names=predicted[0]["mode_names"]
+    )
+    for png in ("mode.png", "tsne.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
