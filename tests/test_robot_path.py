@@ -17,12 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
+from fakes import PlaybackTeleoperator
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.robots.config import RobotConfig
 from lerobot.robots.robot import Robot
 from lerobot.teleoperators.config import TeleoperatorConfig
-from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.utils.constants import ACTION, OBS_STATE
 from test_teleop import ScriptedTeleop
 
@@ -117,7 +117,7 @@ class ScriptedLeaderConfig(TeleoperatorConfig):
     pass
 
 
-class ScriptedLeader(Teleoperator):
+class ScriptedLeader(PlaybackTeleoperator):
     """A leader arm playing a script of (position, keys pressed at that step), once; no buttons.
 
     ``ScriptedLeader.script`` is the script of the leaders the CLI makes from their config."""
@@ -125,27 +125,10 @@ class ScriptedLeader(Teleoperator):
     config_class = ScriptedLeaderConfig
     name = "beac_fake_leader"
     script: list = []
+    action_features = dict.fromkeys(AXES, float)
 
     def __init__(self, config: ScriptedLeaderConfig | None = None, steps=None):
-        super().__init__(config or ScriptedLeaderConfig())
-        self.steps, self.i, self.connected = list(ScriptedLeader.script if steps is None else steps), 0, False
-
-    action_features = dict.fromkeys(AXES, float)
-    feedback_features = {}
-    is_calibrated = True
-
-    @property
-    def is_connected(self):
-        return self.connected
-
-    def connect(self, calibrate=True):
-        self.connected = True
-
-    def calibrate(self):
-        pass
-
-    def configure(self):
-        pass
+        super().__init__(config or ScriptedLeaderConfig(), ScriptedLeader.script if steps is None else steps)
 
     def get_action(self):
         assert self.i < len(self.steps), "the session read past the end of the leader's script"
@@ -154,12 +137,6 @@ class ScriptedLeader(Teleoperator):
         for key in keys:
             _KeyListener.dispatch(key)
         return dict(zip(AXES, map(float, position), strict=True))
-
-    def send_feedback(self, feedback):
-        pass
-
-    def disconnect(self):
-        self.connected = False
 
 
 class _KeyListener:

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from fakes import PlaybackTeleoperator
 from lerobot.teleoperators.config import TeleoperatorConfig
-from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.teleoperators.utils import TeleopEvents
 
 from lerobot_beac.dataset import RECORDING_INFO_PATH, load_episodes
@@ -23,32 +23,15 @@ class ScriptedTeleopConfig(TeleoperatorConfig):
     pass
 
 
-class ScriptedTeleop(Teleoperator):
+class ScriptedTeleop(PlaybackTeleoperator):
     """Plays back a list of steps: each (delta, events), events a set of TeleopEvents."""
 
     config_class = ScriptedTeleopConfig
     name = "beac_scripted_test"
+    action_features = {"delta_x": float, "delta_y": float, "delta_z": float}
 
     def __init__(self, steps):
-        super().__init__(ScriptedTeleopConfig())
-        self.steps, self.i, self.connected = list(steps), 0, False
-
-    action_features = {"delta_x": float, "delta_y": float, "delta_z": float}
-    feedback_features = {}
-    is_calibrated = True
-
-    @property
-    def is_connected(self):
-        return self.connected
-
-    def connect(self, calibrate=True):
-        self.connected = True
-
-    def calibrate(self):
-        pass
-
-    def configure(self):
-        pass
+        super().__init__(ScriptedTeleopConfig(), steps)
 
     def _current(self):
         return self.steps[min(self.i, len(self.steps) - 1)]
@@ -61,12 +44,6 @@ class ScriptedTeleop(Teleoperator):
         events = self._current()[1]
         self.i += 1
         return {event: event in events for event in TeleopEvents}
-
-    def send_feedback(self, feedback):
-        pass
-
-    def disconnect(self):
-        self.connected = False
 
 
 STILL, RIGHT = (0, 0, 0), (-1, 0, 0)  # keyboard_ee: right arrow is delta_x = -1; on screen: +Y
