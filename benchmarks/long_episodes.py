@@ -50,6 +50,7 @@ from figures_json import write_figures  # noqa: E402
 
 from lerobot_beac.configuration_beac import BEACConfig  # noqa: E402
 from lerobot_beac.dataset import MODE_KEY, VIDEO_BACKEND  # noqa: E402
+from lerobot_beac.fast_save import skip_embedding_without_images  # noqa: E402
 
 BIN = Path(sys.executable).parent
 REPO_ID = "local/long_episodes"
@@ -75,12 +76,7 @@ def ensure_dataset(root: Path, episodes: int, frames: int, state_dim: int = 14, 
         ACTION: {"dtype": "float32", "shape": (action_dim,), "names": None},
         MODE_KEY: {"dtype": "float32", "shape": (1,), "names": ["mode"]},
     }
-    # LeRobot's writer embeds image bytes with a row-by-row `datasets.map` on every save_episode,
-    # images or not: ~400 rows/s, 8 s per 3,000-frame episode here. With no image feature it
-    # changes nothing in the files, so the generator skips it.
-    from lerobot.datasets import dataset_writer
-
-    dataset_writer.embed_images = lambda ds: ds
+    skip_embedding_without_images()  # LeRobot's per-frame image pass: most of each save_episode
     dataset = LeRobotDataset.create(REPO_ID, fps=30, features=features, root=root, use_videos=False)
     rng = np.random.default_rng(0)
     for _ in tqdm(range(episodes), desc=f"Writing {episodes} x {frames} frames", unit="episode"):

@@ -42,6 +42,7 @@ from lerobot_beac.dataset import (
     recorded_modes,
     recording_features,
 )
+from lerobot_beac.fast_save import skip_embedding_without_images
 from lerobot_beac.recording import RecordingError, quiet_dataset_progress, read_recording
 
 logger = logging.getLogger(__name__)
@@ -155,6 +156,7 @@ def fold_modes(
     new_labels = mapping[labels.astype(np.int64)].astype(np.float32)
 
     root.parent.mkdir(parents=True, exist_ok=True)
+    skip_embedding_without_images()
     dataset = LeRobotDataset.create(
         repo_id=repo_id,
         fps=source.meta.fps,

@@ -85,6 +85,7 @@ from lerobot_beac.exploration import (
     exploration_config,
     exploration_spec,
 )
+from lerobot_beac.fast_save import skip_embedding_without_images
 
 logger = logging.getLogger(__name__)
 
@@ -793,6 +794,7 @@ def open_recording(
     Shared by beac-record and beac-teleop. Raises `RecordingError` before anything is written.
     """
     dataset, info, derived = _open_dataset(cfg, env_kwargs, ignore)
+    skip_embedding_without_images()  # LeRobot's per-frame image pass, on a dataset without images
     if cfg.durable:
         durable.make_durable(dataset)
     return dataset, info, derived
