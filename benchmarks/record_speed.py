@@ -9,7 +9,9 @@ more, with LeRobot's own buffering (``durable=False``) and durably, in the order
 with, without, and the time of saving an episode (`save_episode`, plus `durable.commit_episode`
 when durable) is averaged per episode over both runs of each kind.
 
-    python benchmarks/record_speed.py [--episodes 100]
+Both recordings skip LeRobot's per-frame image pass, as beac-record does (`lerobot_beac.fast_save`).
+
+    python benchmarks/record_speed.py [--episodes 100] [--out docs/figures/record_speed.json]
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym  # noqa: E402
+from figures_json import write_figures  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 from gym_invisible_push import ENV_ID  # noqa: E402
@@ -70,6 +73,7 @@ def save_time_per_episode(episodes: int, durable_recording: bool, root: Path) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--out", type=Path, help="write the figures to this JSON file")
     args = parser.parse_args()
 
     env = gym.make(ENV_ID)
@@ -116,6 +120,21 @@ def main() -> None:
         f"durable / buffered save time: {(save + commit) / plain:.2f}x; durability adds "
         f"{1e3 * (save + commit - plain):.2f} ms per episode"
     )
+    if args.out:
+        write_figures(
+            args.out,
+            "record_speed",
+            episodes=args.episodes,
+            frames=frames,
+            simulation_seconds=round(simulation, 2),
+            recording_seconds=round(summary.seconds, 2),
+            ms_per_save={
+                "buffered": round(1e3 * plain, 2),
+                "durable": round(1e3 * (save + commit), 2),
+                "durable_save_episode": round(1e3 * save, 2),
+                "durable_commit_episode": round(1e3 * commit, 2),
+            },
+        )
 
 
 if __name__ == "__main__":
