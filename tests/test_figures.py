@@ -1,4 +1,4 @@
-"""beac-study figures with more than two modes: the predicted c_t, the labels and the plots."""
+"""beac-study figures with more than two modes (the predicted c_t, the labels, the plots) and traces."""
 
 import numpy as np
 import torch
@@ -73,3 +73,35 @@ def test_mode_and_tsne_figures_draw_three_modes(tmp_path):
     )
     for png in ("mode.png", "tsne.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+
+
+class ScriptedModes:
+    """A stand-in policy: no motion, c_t from a script (then the last value)."""
+
+    def __init__(self, modes):
+        self.script, self.t = modes, 0
+
+    def reset(self):
+        self.t = 0
+
+    def select_action(self, batch):
+        self.last_mode = torch.tensor([self.script[min(self.t, len(self.script) - 1)]])
+        self.t += 1
+        return torch.zeros(1, A)
+
+
+def test_a_trace_finds_the_switches_and_a_fall_back_to_exploration():
+    import gymnasium as gym
+
+    from gym_invisible_push import ENV_ID
+    from lerobot_beac.study.traces import episode_trace
+
+    env = gym.make(ENV_ID, max_episode_steps=12)
+    same = lambda x: x  # noqa: E731
+    back = episode_trace(ScriptedModes([0, 0, 1, 1, 0, 0, 1]), same, same, env, seed=0)
+    assert back["switch_steps"] == [2, 4, 6] and back["fell_back"] and back["steps"] == 12
+    once = episode_trace(ScriptedModes([0, 0, 0, 1]), same, same, env, seed=0)
+    assert once["switch_steps"] == [3] and not once["fell_back"] and not once["success"]
+    never = episode_trace(ScriptedModes([0]), same, same, env, seed=0)
+    assert never["switch_steps"] == [] and not never["fell_back"]
+    env.close()

@@ -5,6 +5,7 @@ Examples:
     beac-study run configs/studies/paper.json --out docs/study/paper --launcher submitit   # Slurm
     beac-study report docs/study/paper
     beac-study figures docs/study/paper       # trajectories, mode over time, t-SNE, from the checkpoints
+    beac-study traces docs/study/encoders     # closed-loop mode switches of each checkpoint
 
 `run` is resumable: run it again after an interruption and it skips the finished runs and
 redoes the unfinished ones. `report` reads only `<out>/results.jsonl` (and `<out>/study.json`).
@@ -70,6 +71,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, help="the training seed whose checkpoints are shown (default: the lowest)"
     )
     figures.add_argument("--variant", help="the variant whose checkpoints are shown (default: the first)")
+
+    traces = commands.add_parser(
+        "traces", help="closed-loop mode traces of the switching runs' checkpoints (fall-backs to c_t = 0)"
+    )
+    traces.add_argument("out", type=Path, help="the study's --out folder")
+    traces.add_argument(
+        "--work", type=Path, default=Path("outputs/study_work"), help="the work folder it ran with"
+    )
+    traces.add_argument("--variants", nargs="+", help="only these variants (default: all)")
+    traces.add_argument("--episodes", type=int, default=50, help="episodes per checkpoint")
+    traces.add_argument(
+        "--seed-start", type=int, default=300_000, help="the first env seed (apart from lerobot-eval's)"
+    )
     return parser
 
 
@@ -89,6 +103,16 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             for path in written:
                 logging.info("Figure: %s", path)
+            return 0
+        if args.command == "traces":
+            from lerobot_beac.study.traces import write_traces
+
+            try:
+                written = write_traces(args.out, args.work, args.variants, args.episodes, args.seed_start)
+            except FileNotFoundError as err:
+                logging.error("%s", err)
+                return 2
+            logging.info("Traces: %s", written)
             return 0
         spec = StudySpec.load(args.study)
         out = args.out or Path("outputs/studies") / spec.name
