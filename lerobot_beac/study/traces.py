@@ -21,6 +21,7 @@ import numpy as np
 
 from lerobot_beac.study.figures import checkpoint, load_policy
 from lerobot_beac.study.report import load
+from lerobot_beac.study.spec import load_method
 
 logger = logging.getLogger(__name__)
 
@@ -75,6 +76,12 @@ def run_traces(path: Path, episodes: int, seed_start: int, env_kwargs: dict | No
     }
 
 
+def _switches(row: dict) -> bool:
+    """Whether the run's policy switches modes (its method file's, unless the study overrode it)."""
+    policy = {**load_method(row["method"], "traces")["policy"], **(row.get("policy_overrides") or {})}
+    return policy.get("use_mode_switching", True)
+
+
 def env_kwargs(row: dict) -> dict:
     """The evaluation env of a results row: its F/T noise and its task variant's layout and step limit."""
     task = row.get("task") or {}
@@ -95,16 +102,13 @@ def write_traces(
     rows = [r for r in rows if variants is None or r["variant"] in variants]
     if not rows:
         raise FileNotFoundError(f"No runs of the variants {variants} in {out / 'results.jsonl'}.")
+    rows = [r for r in rows if _switches(r)]
     path = out / "mode_traces.json"
     found = json.loads(path.read_text()) if path.is_file() else {}
     for row in rows:
         ckpt = checkpoint(work, row)
         if not ckpt.is_dir():
             logger.info("%s: no checkpoint in %s (a reused or cleaned run); skipped.", row["run_id"], work)
-            continue
-        from lerobot_beac.modeling_beac import BEACPolicy
-
-        if not BEACPolicy.from_pretrained(ckpt).config.use_mode_switching:
             continue
         result = run_traces(ckpt, episodes, seed_start, env_kwargs(row))
         found[row["run_id"]] = {"run_hash": row["run_hash"], "seed_start": seed_start, **result}
