@@ -1,5 +1,7 @@
 """beac-study figures with more than two modes (the predicted c_t, the labels, the plots) and traces."""
 
+import json
+
 import numpy as np
 import torch
 from lerobot.policies.factory import make_pre_post_processors
@@ -105,3 +107,39 @@ def test_a_trace_finds_the_switches_and_a_fall_back_to_exploration():
     never = episode_trace(ScriptedModes([0]), same, same, env, seed=0)
     assert never["switch_steps"] == [] and not never["fell_back"]
     env.close()
+
+
+def test_traces_roll_out_each_switching_run_that_has_a_checkpoint(tmp_path, monkeypatch):
+    from lerobot_beac.study import traces
+    from lerobot_beac.study.results import append_row
+    from lerobot_beac.study.runner import CHECKPOINT, StudyPaths
+
+    out, work = tmp_path / "out", tmp_path / "work"
+    rows = [
+        {"run_id": f"base/{m}/seed{s}", "variant": "base", "method": m, "seed": s, "run_hash": f"h{m}{s}"}
+        for m in ("ours", "bc_w_belief")
+        for s in (1, 2)
+    ]
+    for row in rows:
+        append_row(out / "results.jsonl", row)
+    for row in rows[:1] + rows[2:3]:  # ours seed 1 and bc_w_belief seed 1 have checkpoints
+        (StudyPaths(out, work).run_dir(row) / CHECKPOINT).mkdir(parents=True)
+    rolled = []
+
+    def fake_run(path, episodes, seed_start, env_kwargs):
+        rolled.append(path)
+        return {
+            "pc_success": 100.0,
+            "fell_back": 0,
+            "failed_after_falling_back": 0,
+            "failed": 0,
+            "episodes": [],
+        }
+
+    monkeypatch.setattr(traces, "run_traces", fake_run)
+    written = traces.write_traces(out, work, episodes=3)
+    assert len(rolled) == 1 and "ours-seed1" in str(
+        rolled[0]
+    )  # BC w/ belief does not switch; seed 2 has none
+    saved = json.loads(written.read_text())
+    assert list(saved) == ["base/ours/seed1"] and saved["base/ours/seed1"]["run_hash"] == "hours1"

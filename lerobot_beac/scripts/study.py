@@ -95,21 +95,23 @@ def main(argv: list[str] | None = None) -> int:
             return _report(args.out)
         if args.command == "figures":
             from lerobot_beac.study.figures import write_figures
+            from lerobot_beac.study.report import ReportError
 
             try:
                 written = write_figures(args.out, args.work, args.seed, args.variant)
-            except FileNotFoundError as err:
+            except (FileNotFoundError, ReportError) as err:
                 logging.error("%s", err)
                 return 2
             for path in written:
                 logging.info("Figure: %s", path)
             return 0
         if args.command == "traces":
+            from lerobot_beac.study.report import ReportError
             from lerobot_beac.study.traces import write_traces
 
             try:
                 written = write_traces(args.out, args.work, args.variants, args.episodes, args.seed_start)
-            except FileNotFoundError as err:
+            except (FileNotFoundError, ReportError) as err:
                 logging.error("%s", err)
                 return 2
             logging.info("Traces: %s", written)
