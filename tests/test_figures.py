@@ -143,3 +143,7 @@ def test_traces_roll_out_each_switching_run_that_has_a_checkpoint(tmp_path, monk
     )  # BC w/ belief does not switch; seed 2 has none
     saved = json.loads(written.read_text())
     assert list(saved) == ["base/ours/seed1"] and saved["base/ours/seed1"]["run_hash"] == "hours1"
+    traces.write_traces(out, work, episodes=3)
+    assert len(rolled) == 1  # the same settings: kept, not redone
+    traces.write_traces(out, work, episodes=3, seed_start=5)
+    assert len(rolled) == 2  # other seeds: traced again

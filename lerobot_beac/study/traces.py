@@ -96,7 +96,8 @@ def env_kwargs(row: dict) -> dict:
 def write_traces(
     out: Path, work: Path, variants: list[str] | None = None, episodes: int = 50, seed_start: int = 300_000
 ) -> Path:
-    """Traces of every switching run of ``variants`` (default: all) whose checkpoint is in ``work``."""
+    """Traces of every switching run of ``variants`` (default: all) whose checkpoint is in ``work``;
+    a run traced by an earlier call with the same settings is kept, not redone."""
     out, work = Path(out), Path(work)
     _, rows = load(out)
     rows = [r for r in rows if variants is None or r["variant"] in variants]
@@ -106,6 +107,13 @@ def write_traces(
     path = out / "mode_traces.json"
     found = json.loads(path.read_text()) if path.is_file() else {}
     for row in rows:
+        done = found.get(row["run_id"], {})
+        if (done.get("run_hash"), done.get("seed_start"), len(done.get("episodes", []))) == (
+            row["run_hash"],
+            seed_start,
+            episodes,
+        ):
+            continue  # traced already, by an earlier call
         ckpt = checkpoint(work, row)
         if not ckpt.is_dir():
             logger.info("%s: no checkpoint in %s (a reused or cleaned run); skipped.", row["run_id"], work)
