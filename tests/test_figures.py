@@ -128,19 +128,14 @@ def test_traces_roll_out_each_switching_run_that_has_a_checkpoint(tmp_path, monk
 
     def fake_run(path, episodes, seed_start, env_kwargs):
         rolled.append(path)
-        return {
-            "pc_success": 100.0,
-            "fell_back": 0,
-            "failed_after_falling_back": 0,
-            "failed": 0,
-            "episodes": [],
-        }
+        episode = {"seed": 0, "success": True, "steps": 5, "switch_steps": [2], "fell_back": False}
+        counts = {"fell_back": 0, "failed_after_falling_back": 0, "failed": 0}
+        return {"pc_success": 100.0, **counts, "episodes": [episode] * episodes}
 
     monkeypatch.setattr(traces, "run_traces", fake_run)
     written = traces.write_traces(out, work, episodes=3)
-    assert len(rolled) == 1 and "ours-seed1" in str(
-        rolled[0]
-    )  # BC w/ belief does not switch; seed 2 has none
+    # BC w/ belief does not switch; ours seed 2 has no checkpoint
+    assert len(rolled) == 1 and "ours-seed1" in str(rolled[0])
     saved = json.loads(written.read_text())
     assert list(saved) == ["base/ours/seed1"] and saved["base/ours/seed1"]["run_hash"] == "hours1"
     traces.write_traces(out, work, episodes=3)
