@@ -7,10 +7,13 @@ and mode labels), a random-action episode and a short episode with sensor noise:
 * against `PlainLoopEnv`, the step loop as first written (rotate each substep's force/torque
   reading and add it to a running sum; lock the fingers through Fetch's by-name helpers), run
   here, now: this holds on any machine;
-* against `tests/data/env_golden.npz`, the float32 observations recorded before the loop was
-  optimised: this also catches a change of the model or of the reference itself, but bit
-  identity across MuJoCo/NumPy builds is not to be expected, so it is skipped where the
-  versions differ from the recording's.
+* against `tests/data/env_golden.npz`, the rollouts recorded before the loop was optimised:
+  this also catches a change of the model or of the reference itself. Bit identity across
+  CPUs is not to be expected (on a host with AVX-512 the float64 force/torque average differs
+  by 6e-9 N and the final qpos by 5e-15, the float32 observations not at all), so this check
+  allows rounding: integers exactly, floats to 1e-6 (a change of the model moves them by
+  orders of magnitude more). It is skipped where the MuJoCo/NumPy versions differ from the
+  recording's.
 
 Regenerate the golden file (only for an intended change of what the env computes, and say so in
 the commit):
@@ -131,6 +134,16 @@ def assert_bit_identical(got: dict[str, np.ndarray], expected: dict[str, np.ndar
             raise AssertionError(f"{key}: not bit-identical (max abs difference {diff:.3g})")
 
 
+def assert_equal_to_rounding(got: dict[str, np.ndarray], expected: dict[str, np.ndarray]) -> None:
+    assert set(got) == set(expected)
+    for key in sorted(expected):
+        assert got[key].dtype == expected[key].dtype and got[key].shape == expected[key].shape, key
+        if np.issubdtype(expected[key].dtype, np.floating):
+            np.testing.assert_allclose(got[key], expected[key], rtol=1e-6, atol=1e-6, err_msg=key)
+        else:
+            np.testing.assert_array_equal(got[key], expected[key], err_msg=key)
+
+
 @pytest.fixture(scope="module")
 def rollouts():
     return record_rollouts()
@@ -140,12 +153,12 @@ def test_rollouts_are_bit_identical_to_the_plain_step_loop(rollouts):
     assert_bit_identical(rollouts, record_rollouts(make_plain_env))
 
 
-def test_rollouts_are_bit_identical_to_the_golden_recording(rollouts):
+def test_rollouts_match_the_golden_recording_to_rounding(rollouts):
     golden = dict(np.load(GOLDEN))
     recorded_with = str(golden.pop("build"))
     if recorded_with != build():
         pytest.skip(f"golden rollouts recorded with {recorded_with}; this is {build()}")
-    assert_bit_identical(rollouts, golden)
+    assert_equal_to_rounding(rollouts, golden)
 
 
 if __name__ == "__main__":

@@ -115,19 +115,23 @@ def test_three_mode_checkpoint_saves_and_loads_identically(tmp_path):
     torch.testing.assert_close(loaded.extra_exploration_actions, policy.extra_exploration_actions)
 
 
-def test_binary_checkpoint_from_before_loads_and_acts_bit_identically():
+def test_binary_checkpoint_from_before_loads_and_acts_as_before():
     """A checkpoint written by the code before the M-mode option (tests/data/make_binary_checkpoint.py,
-    commit 001b47f) loads unchanged: same state_dict keys, the same actions and modes step by step,
-    the same losses, and its saved processors load."""
+    commit 001b47f) loads unchanged: the same state_dict, bit for bit; the same modes step by step,
+    and the same actions and losses to float32 rounding (they were recorded on another CPU, and
+    AVX-512 kernels round differently); and its saved processors load."""
     path = BINARY_CHECKPOINT / "pretrained_model"
     expected = load_file(BINARY_CHECKPOINT / "expected.safetensors")
     policy = BEACPolicy.from_pretrained(path).eval()
     assert policy.config.num_modes == 2 and policy.config.mode_names == ["exploration", "task"]
     assert policy.model.mode_head[-1].out_features == 1
-    assert set(policy.state_dict()) == set(load_file(path / "model.safetensors"))  # no new buffers
+    saved = load_file(path / "model.safetensors")
+    assert set(policy.state_dict()) == set(saved)  # no new buffers
+    assert all(torch.equal(policy.state_dict()[key], value) for key, value in saved.items())
     policy.reset()
     for t, obs in enumerate(expected["observations"]):
-        assert torch.equal(policy.select_action({OBS_STATE: obs}), expected["actions"][t]), t
+        action = policy.select_action({OBS_STATE: obs})
+        torch.testing.assert_close(action, expected["actions"][t], rtol=1e-5, atol=1e-6, msg=f"step {t}")
         assert torch.equal(policy.last_mode, expected["modes"][t]), t
     assert 0 < expected["modes"].float().mean() < 1  # the rollout ran both the sweep and the task head
     policy.train()
@@ -139,7 +143,7 @@ def test_binary_checkpoint_from_before_loads_and_acts_bit_identically():
     }
     _, losses = policy.forward(batch)
     for name, value in losses.items():
-        assert value == expected[name].item(), name
+        assert value == pytest.approx(expected[name].item(), rel=1e-5), name
     preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=str(path))
     assert preprocessor.steps[0].num_modes == 2
 
