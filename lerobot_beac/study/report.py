@@ -274,8 +274,9 @@ def plot_success(rows: list[dict], path: Path, title: str) -> None:
 
 def plot_axis(rows: list[dict], axis: str, path: Path) -> None:
     plt = _figure()
-    fig, ax = plt.subplots(figsize=(4.5, 3.2))
     values = list(dict.fromkeys(r["value"] for r in rows))
+    # Up to four values fit the default width; more get room for their (wrapped) names.
+    fig, ax = plt.subplots(figsize=(4.5 if len(values) <= 4 else 1.3 * len(values) + 1, 3.2))
     positions = {v: i for i, v in enumerate(values)}
     for (method,), group in grouped(rows, "method").items():
         by_value = grouped(group, "value")
