@@ -359,3 +359,22 @@ def test_report_tabulates_each_axis_with_the_papers_figures(tmp_path):
         f"| Ours | {np.mean(k3):.1f} ± {np.std(k3):.1f} | {np.mean(k10):.1f} ± {np.std(k10):.1f} (88 ± 7.5) |\n"
         in report
     )
+
+
+def test_versions_are_dirty_for_changed_code_but_not_for_the_studys_own_results(tmp_path, monkeypatch):
+    from lerobot_beac.study import runner
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "docs" / "study" / "s").mkdir(parents=True)
+    (tmp_path / "docs" / "study" / "s" / "results.jsonl").write_text("")
+    (tmp_path / "code.py").write_text("")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    monkeypatch.setattr(runner, "REPO", tmp_path)
+    (tmp_path / "docs" / "study" / "s" / "results.jsonl").write_text("{}\n")  # a study appending a row
+    assert not runner.versions()["lerobot_policy_beac"].endswith("-dirty")
+    (tmp_path / "code.py").write_text("changed = True\n")
+    assert runner.versions()["lerobot_policy_beac"].endswith("-dirty")

@@ -330,8 +330,13 @@ def versions() -> dict:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
         ).stdout.strip()
+        # Uncommitted changes to what computes a result; the studies' own outputs (results.jsonl
+        # grows while a study runs) do not count, or every row would say dirty.
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True, text=True
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)docs/study"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
         ).stdout.strip()
         found["lerobot_policy_beac"] = commit + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
