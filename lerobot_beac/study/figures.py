@@ -46,29 +46,37 @@ def load_policy(path: Path):
     return policy, pre, post
 
 
-def rollout_policy(path: Path, object_xy, max_steps: int = 200) -> dict:
-    import gymnasium as gym
+def closed_loop(policy, pre, post, env, seed: int, options: dict | None = None):
+    """One episode of ``policy`` in ``env``: yields (obs, info) after the reset and after each
+    step, until the episode ends; after a step, ``policy.last_mode`` is the c_t that chose it."""
     import torch
     from lerobot.utils.constants import OBS_STATE
+
+    obs, info = env.reset(seed=seed, options=options)
+    policy.reset()
+    yield obs, info
+    while True:
+        with torch.inference_mode():
+            action = post(policy.select_action(pre({OBS_STATE: torch.from_numpy(obs["agent_pos"])[None]})))
+        obs, _, terminated, truncated, info = env.step(action[0].numpy())
+        yield obs, info
+        if terminated or truncated:
+            return
+
+
+def rollout_policy(path: Path, object_xy, max_steps: int = 200) -> dict:
+    import gymnasium as gym
 
     from gym_invisible_push import ENV_ID
 
     policy, pre, post = load_policy(path)
     env = gym.make(ENV_ID, max_episode_steps=max_steps)
-    obs, info = env.reset(seed=0, options={"object_xy": object_xy})
-    policy.reset()
-    ee, obj, success = [obs["agent_pos"][:2]], [info["object_pos"][:2]], False
-    with torch.no_grad():
-        while True:
-            action = post(policy.select_action(pre({OBS_STATE: torch.from_numpy(obs["agent_pos"])[None]})))
-            obs, _, terminated, truncated, info = env.step(action[0].numpy())
-            ee.append(obs["agent_pos"][:2])
-            obj.append(info["object_pos"][:2])
-            if terminated or truncated:
-                success = bool(info["is_success"])
-                break
+    ee, obj = [], []
+    for obs, info in closed_loop(policy, pre, post, env, seed=0, options={"object_xy": object_xy}):
+        ee.append(obs["agent_pos"][:2])
+        obj.append(info["object_pos"][:2])
     env.close()
-    return {"ee": np.array(ee), "object": np.array(obj), "success": success}
+    return {"ee": np.array(ee), "object": np.array(obj), "success": bool(info["is_success"])}
 
 
 def rollout_demonstrator(object_xy, max_steps: int = 200, probe: dict | None = None) -> dict:

@@ -344,31 +344,32 @@ def versions() -> dict:
     return found
 
 
-def collected_result(run: RunSpec, paths: StudyPaths) -> dict | None:
+def collected_result(run: RunSpec, paths: StudyPaths, committed: dict[str, dict]) -> dict | None:
     """A result already saved for these settings: this run's, killed between saving it and
     appending its row; the same training done for another study sharing ``work``; or a row of
     another study's committed results next to ``out`` (``docs/study/paper/results.jsonl`` for
     ``--out docs/study/encoders``), so that a clean clone does not retrain what is committed.
-    It is labelled as this run; ``computed_for`` says which run it was computed for."""
+    It is labelled as this run; ``computed_for`` says which run it was computed for.
+    ``committed``: `committed_rows` (read once per study, not once per run)."""
     path = paths.run_dir(run) / "result.json"
     row = json.loads(path.read_text()) if path.is_file() else None
     if row is None or row.get("run_hash") != run.run_hash:
-        row = _committed_row(run, paths)
+        row = committed.get(run.run_hash)
     if row is None:
         return None
     computed_for = row.get("computed_for") or f"{row['study']}/{row['run_id']}"
     return {**row, **_labels(run), "computed_for": computed_for}
 
 
-def _committed_row(run: RunSpec, paths: StudyPaths) -> dict | None:
-    """The first row with this run's hash in the results of the studies beside ``paths.out``."""
+def committed_rows(paths: StudyPaths) -> dict[str, dict]:
+    """Run hash -> the first finished row with it in the results of the studies beside ``paths.out``."""
+    found = {}
     for results in sorted(paths.out.resolve().parent.glob("*/results.jsonl")):
-        if results.parent == paths.out.resolve():
-            continue
-        for row in read_rows(results):
-            if row.get("run_hash") == run.run_hash and "pc_success" in row:
-                return row
-    return None
+        if results.parent != paths.out.resolve():
+            for row in read_rows(results):
+                if "pc_success" in row:
+                    found.setdefault(row["run_hash"], row)
+    return found
 
 
 def _labels(run: RunSpec) -> dict:
@@ -456,9 +457,9 @@ def _run_study(spec: StudySpec, paths: StudyPaths, launch: Launch, progress: boo
     t0 = time.perf_counter()
     (paths.out / "study.json").write_text(json.dumps(spec.source, indent=2) + "\n")
     todo, already = pending_runs(spec, paths)
-    collected = []
+    collected, committed = [], committed_rows(paths)
     for run in todo:
-        row = collected_result(run, paths)
+        row = collected_result(run, paths, committed)
         if row is not None:
             append_row(paths.results, row)
             collected.append(run)
@@ -583,7 +584,8 @@ def _job_outcome(job):
 
 def describe(spec: StudySpec, paths: StudyPaths) -> str:
     todo, already = pending_runs(spec, paths)
-    reused = sum(collected_result(run, paths) is not None for run in todo)
+    committed = committed_rows(paths)
+    reused = sum(collected_result(run, paths, committed) is not None for run in todo)
     datasets = {run.dataset.key for run in spec.runs()} | {run.heldout.key for run in spec.runs()}
     return (
         f"Study {spec.name!r}: {len(spec.runs())} runs ({already} done, {reused} reused from "

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_beac.study.figures import checkpoint, load_policy
+from lerobot_beac.study.figures import checkpoint, closed_loop, load_policy
 from lerobot_beac.study.report import load
 from lerobot_beac.study.spec import load_method
 
@@ -28,19 +28,11 @@ logger = logging.getLogger(__name__)
 
 def episode_trace(policy, pre, post, env, seed: int) -> dict:
     """One closed-loop episode: its success and the steps t at which c_t != c_{t-1}."""
-    import torch
-    from lerobot.utils.constants import OBS_STATE
-
-    obs, _ = env.reset(seed=seed)
-    policy.reset()
     modes = []
-    with torch.inference_mode():
-        while True:
-            action = post(policy.select_action(pre({OBS_STATE: torch.from_numpy(obs["agent_pos"])[None]})))
+    for t, (_, step_info) in enumerate(closed_loop(policy, pre, post, env, seed)):
+        info = step_info
+        if t:  # after a step: the mode that chose its action
             modes.append(int(policy.last_mode[0]))
-            obs, _, terminated, truncated, info = env.step(action[0].numpy())
-            if terminated or truncated:
-                break
     modes = np.array(modes)
     switches = (np.flatnonzero(np.diff(modes)) + 1).tolist()
     task = np.flatnonzero(modes == 1)
